@@ -1,0 +1,35 @@
+# Two entry points: `make demo` runs the main job, `make test` runs the tests.
+# Both create .venv when it is missing and install what they need.
+PYTHON ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+export MUJOCO_GL ?= egl
+
+.PHONY: demo test lint bench clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+
+$(STAMP): $(BIN)/python pyproject.toml
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet torch==2.14.1 torchvision==0.29.1
+	$(BIN)/pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/fewt blocks --image-size 120x160
+
+test: $(STAMP)
+	$(BIN)/ruff check freqattn fewt_policy sim_tasks tests benchmarks
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check freqattn fewt_policy sim_tasks tests benchmarks
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_wavelets.py
+	$(BIN)/python benchmarks/bench_blocks.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

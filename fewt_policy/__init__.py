@@ -1,0 +1,3 @@
+"""fewt_policy: ACT's CVAE transformer and FEWT, built from freqattn blocks."""
+
+__all__: list[str] = []

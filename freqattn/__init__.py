@@ -1,0 +1,60 @@
+"""freqattn: frequency-domain attention blocks and pywt-exact wavelet transforms for PyTorch.
+
+``from freqattn import FEEMA`` and drop it into a timm model:
+``timm.create_model("resnet18", block_args=dict(attn_layer=FEEMA))``.
+"""
+
+from .ema import EMA, FEEMA
+from .fecam import FECAM, dct_matrix
+from .helpers import insert_block
+from .hwd import HWD, WaveletDownsample
+from .registry import create_block, get_block, list_blocks, register_block
+from .ts_dwt import TSDWT
+from .wavelets import (
+    DWT1d,
+    DWT2d,
+    IDWT1d,
+    IDWT2d,
+    MODES,
+    dwt,
+    dwt2,
+    dwt_max_level,
+    idwt,
+    idwt2,
+    wavedec,
+    wavedec2,
+    waverec,
+    waverec2,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "EMA",
+    "FEEMA",
+    "FECAM",
+    "HWD",
+    "TSDWT",
+    "WaveletDownsample",
+    "DWT1d",
+    "DWT2d",
+    "IDWT1d",
+    "IDWT2d",
+    "MODES",
+    "create_block",
+    "dct_matrix",
+    "dwt",
+    "dwt2",
+    "dwt_max_level",
+    "get_block",
+    "idwt",
+    "idwt2",
+    "insert_block",
+    "list_blocks",
+    "register_block",
+    "wavedec",
+    "wavedec2",
+    "waverec",
+    "waverec2",
+    "__version__",
+]

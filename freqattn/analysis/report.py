@@ -1,0 +1,132 @@
+"""Parameters, FLOPs and CPU latency of freqattn blocks inside a timm ResNet18.
+
+Used by ``fewt blocks`` (the ``make demo`` job until the policy pipeline exists) and by
+``benchmarks/bench_blocks.py``.
+"""
+
+from __future__ import annotations
+
+import logging
+import statistics
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from ..ema import EMA, FEEMA
+from ..helpers import insert_block
+from ..hwd import WaveletDownsample
+from .flops import count_flops, count_params
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["BlockRow", "build_resnet18", "block_report", "format_table", "median_ms", "VARIANTS"]
+
+# name -> (timm kwargs, block inserted after layer4 or None)
+VARIANTS: dict[str, tuple[dict, Callable[[], nn.Module] | None]] = {
+    "resnet18": ({}, None),
+    "+EMA after layer4 (ACT+EMA)": ({}, lambda: EMA(512)),
+    "+FE-EMA after layer4 (ACT+FE-EMA)": ({}, lambda: FEEMA(512)),
+    "+EMA in every block": ({"block_args": dict(attn_layer=EMA)}, None),
+    "+FE-EMA in every block": ({"block_args": dict(attn_layer=FEEMA)}, None),
+    "+HWD as downsampling (aa_layer)": ({"aa_layer": WaveletDownsample}, None),
+}
+
+
+@dataclass
+class BlockRow:
+    """One row of the report."""
+
+    name: str
+    params: int
+    mflops: float
+    fwd_ms: float
+    fwd_bwd_ms: float
+    uncounted: str
+
+
+def build_resnet18(variant: str) -> nn.Module:
+    """A randomly initialised timm ResNet18 feature extractor (up to ``layer4``) for a variant."""
+    import timm
+
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; choose from {list(VARIANTS)}")
+    kwargs, after_layer4 = VARIANTS[variant]
+    model = timm.create_model("resnet18", pretrained=False, num_classes=0, global_pool="", **kwargs)
+    if after_layer4 is not None:
+        insert_block(model, "layer4", after_layer4())
+    return model
+
+
+def median_ms(fn: Callable[[], object], repeats: int, warmup: int = 1) -> float:
+    """Median wall time of ``fn()`` in milliseconds."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def block_report(
+    image_size: tuple[int, int] = (120, 160),
+    variants: Sequence[str] | None = None,
+    batch_size: int = 1,
+    repeats: int = 5,
+    progress: bool = True,
+) -> list[BlockRow]:
+    """Measure each variant: trainable parameters, fvcore FLOPs, forward and forward+backward time.
+
+    Args:
+        image_size: ``(H, W)`` of the input images.
+        variants: Names from :data:`VARIANTS` (all by default).
+        batch_size: Images per forward pass.
+        repeats: Timed repetitions per measurement (the median is reported).
+        progress: Show a tqdm progress bar.
+
+    Returns:
+        One :class:`BlockRow` per variant.
+    """
+    from tqdm import tqdm
+
+    torch.manual_seed(0)
+    x = torch.randn(batch_size, 3, *image_size)
+    rows = []
+    for name in tqdm(list(variants or VARIANTS), desc="blocks", unit="model", disable=not progress):
+        model = build_resnet18(name)
+        flops = count_flops(model, x[:1])
+        model.eval()
+        with torch.no_grad():
+            fwd = median_ms(lambda m=model: m(x), repeats)
+        model.train()
+
+        def step(m: nn.Module = model) -> None:
+            m.zero_grad(set_to_none=True)
+            m(x).sum().backward()
+
+        fwd_bwd = median_ms(step, repeats)
+        uncounted = ", ".join(f"{k}x{v}" for k, v in sorted(flops.unsupported.items())) or "-"
+        rows.append(BlockRow(name, count_params(model), flops.total / 1e6, fwd, fwd_bwd, uncounted))
+    return rows
+
+
+def format_table(rows: Sequence[BlockRow], image_size: tuple[int, int], batch_size: int) -> str:
+    """A markdown table of the rows, with deltas against the first row."""
+    base = rows[0]
+    lines = [
+        f"ResNet18 features at {image_size[0]}x{image_size[1]}, batch {batch_size}, "
+        f"CPU threads {torch.get_num_threads()}; FLOPs per image (fvcore, 1 multiply-add = 1 flop)",
+        "",
+        "| model | params | d params | MFLOPs | d MFLOPs | fwd ms | fwd+bwd ms | uncounted ops |",
+        "|---|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r.name} | {r.params:,} | {r.params - base.params:+,} | {r.mflops:,.2f} | "
+            f"{r.mflops - base.mflops:+,.2f} | {r.fwd_ms:.1f} | {r.fwd_bwd_ms:.1f} | {r.uncounted} |"
+        )
+    return "\n".join(lines)

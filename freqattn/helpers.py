@@ -1,0 +1,100 @@
+"""Small shared helpers: argument validation and inserting blocks into existing models."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["check_rank", "check_divisible", "check_min_size", "insert_block", "factory_kwargs"]
+
+
+def check_rank(x: torch.Tensor, rank: int, name: str, layout: str) -> None:
+    """Raise a ValueError unless ``x`` has exactly ``rank`` dimensions.
+
+    Args:
+        x: The tensor to check.
+        rank: The expected number of dimensions.
+        name: The block or function name, used in the message.
+        layout: The expected layout, e.g. ``"(B, C, H, W)"``.
+    """
+    if x.dim() != rank:
+        raise ValueError(
+            f"{name} expects a {rank}-D tensor {layout}; got a {x.dim()}-D tensor of shape {tuple(x.shape)}"
+        )
+
+
+def check_divisible(channels: int, factor: int, name: str) -> None:
+    """Raise a ValueError unless ``channels`` is a positive multiple of ``factor``."""
+    if not isinstance(channels, int) or channels <= 0:
+        raise ValueError(f"{name}: channels must be a positive int; got {channels!r}")
+    if not isinstance(factor, int) or factor <= 0:
+        raise ValueError(f"{name}: factor must be a positive int; got {factor!r}")
+    if channels % factor != 0:
+        raise ValueError(
+            f"{name}: channels={channels} is not divisible by factor={factor}; "
+            f"choose a factor that divides {channels}"
+        )
+
+
+def check_min_size(sizes: Sequence[int], minimum: int, name: str, what: str = "spatial size") -> None:
+    """Raise a ValueError when any entry of ``sizes`` is smaller than ``minimum``."""
+    if any(s < minimum for s in sizes):
+        raise ValueError(f"{name} needs a {what} of at least {minimum} per axis; got {tuple(sizes)}")
+
+
+def factory_kwargs(kwargs: dict) -> dict:
+    """Pick timm's ``device``/``dtype`` factory keywords out of ``kwargs``.
+
+    timm (>= 1.0.21) calls ``attn_layer(channels, device=..., dtype=...)``; every block accepts and
+    forwards them to its parameters. Any other unknown keyword raises a TypeError, so typos are not
+    silently ignored.
+    """
+    dd = {k: kwargs.pop(k) for k in ("device", "dtype") if k in kwargs}
+    if kwargs:
+        raise TypeError(f"unexpected keyword arguments {sorted(kwargs)}")
+    return dd
+
+
+def insert_block(model: nn.Module, after: str, block: nn.Module, name: str | None = None) -> nn.Module:
+    """Run ``block`` on the output of the submodule ``after`` of ``model``.
+
+    The existing state-dict keys stay unchanged, so pretrained weights still load; the block's
+    parameters are registered inside the target, so they are trained, saved and moved with the model:
+
+    - an ``nn.Sequential`` target (ResNet's ``layer4``) gets the block appended as its last element;
+    - any other target gets the block as a child and a forward hook that feeds its output through it.
+
+    ``insert_block(resnet, "layer4", EMA(512))`` reproduces ACT+EMA's placement, for timm and
+    torchvision models alike.
+
+    Args:
+        model: Any module.
+        after: Dotted name of a submodule of ``model`` (as in ``model.named_modules()``).
+        block: The module to apply to that submodule's output; it must accept the output tensor.
+        name: Name of the new child; defaults to the block's class name in lower case.
+
+    Returns:
+        The block, now a registered submodule of ``model``.
+    """
+    modules = dict(model.named_modules())
+    if not after or after not in modules:
+        candidates = [n for n in modules if n and "." not in n]
+        raise ValueError(f"insert_block: model has no submodule named {after!r}; top-level names: {candidates}")
+    target = modules[after]
+    attr = name or type(block).__name__.lower()
+    if hasattr(target, attr):
+        raise ValueError(f"insert_block: {after!r} already has an attribute {attr!r}; pass another name")
+    target.add_module(attr, block)
+    if not isinstance(target, nn.Sequential):
+
+        def _hook(_module: nn.Module, _inputs: tuple, output: torch.Tensor) -> torch.Tensor:
+            return block(output)
+
+        target.register_forward_hook(_hook)
+    logger.debug("inserted %s after %s as %s.%s", type(block).__name__, after, after, attr)
+    return block
