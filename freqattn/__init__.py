@@ -11,11 +11,11 @@ from .hwd import HWD, WaveletDownsample
 from .registry import create_block, get_block, list_blocks, register_block
 from .ts_dwt import TSDWT
 from .wavelets import (
+    MODES,
     DWT1d,
     DWT2d,
     IDWT1d,
     IDWT2d,
-    MODES,
     dwt,
     dwt2,
     dwt_max_level,

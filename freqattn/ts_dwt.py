@@ -49,7 +49,9 @@ class TSDWT(nn.Module):
         **kwargs: timm's ``device`` / ``dtype`` factory keywords.
     """
 
-    def __init__(self, channels: int, wavelet: str = "haar", mode: str = "zero", kernel_size: int = 3, **kwargs) -> None:
+    def __init__(
+        self, channels: int, wavelet: str = "haar", mode: str = "zero", kernel_size: int = 3, **kwargs
+    ) -> None:
         super().__init__()
         dd = factory_kwargs(kwargs)
         if not isinstance(channels, int) or channels <= 0:

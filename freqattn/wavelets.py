@@ -356,7 +356,8 @@ def idwt2(
     _check_input(ref, 2, "idwt2")
     for b in bands:
         if b is not None and b.shape != ref.shape:
-            raise ValueError(f"idwt2: all bands must have the same shape; got {[tuple(b.shape) for b in bands if b is not None]}")
+            shapes = [tuple(b.shape) for b in bands if b is not None]
+            raise ValueError(f"idwt2: all bands must have the same shape; got {shapes}")
     y = torch.stack([torch.zeros_like(ref) if b is None else b for b in bands], dim=-3)
     return _idwt2_stacked(y, _wavelet_name(wavelet), _check_mode(mode))
 

@@ -65,7 +65,7 @@ def extra_handles() -> dict[str, Any]:
     handles: dict[str, Any] = {op: _numel_out() for op in _ELEMENTWISE}
     handles["aten::softmax"] = _numel_out(5.0)
     handles["aten::_softmax"] = _numel_out(5.0)
-    handles.update({op: _zero for op in _FREE})
+    handles.update(dict.fromkeys(_FREE, _zero))
     return handles
 
 
