@@ -21,11 +21,11 @@ demo: $(STAMP)
 	$(BIN)/fewt blocks --image-size 120x160
 
 test: $(STAMP)
-	$(BIN)/ruff check freqattn fewt_policy sim_tasks tests benchmarks
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
-	$(BIN)/ruff check freqattn fewt_policy sim_tasks tests benchmarks
+	$(BIN)/ruff check .
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_wavelets.py

@@ -45,40 +45,35 @@ def _peers(wavelet: str):
     return peers
 
 
+def _time_shape(x: torch.Tensor, dwt, idwt, compiled, peers: dict, repeats: int) -> dict[str, float]:
+    y = dwt(x)
+    res = {"clone": median_ms(lambda: x.clone(), repeats), "freqattn": median_ms(lambda: dwt(x), repeats)}
+    if compiled is not None:
+        compiled(x)
+        res["freqattn compiled"] = median_ms(lambda: compiled(x), repeats)
+    res["freqattn inverse"] = median_ms(lambda: idwt(y), repeats)
+    for name, (fwd, inv, _) in peers.items():
+        res[name] = median_ms(lambda f=fwd: f(x), repeats)
+        coeffs = fwd(x)
+        res[f"{name} inverse"] = median_ms(lambda i=inv, c=coeffs: i(c), repeats)
+    x = x.detach().requires_grad_(True)
+    few = max(3, repeats // 4)
+    res["freqattn fwd+bwd"] = median_ms(lambda: dwt(x).sum().backward(), few)
+    for name, (_, _, fwd) in peers.items():
+        res[f"{name} fwd+bwd"] = median_ms(lambda f=fwd: sum(t.sum() for t in _flat(f(x))).backward(), few)
+    return res
+
+
 def run(repeats: int, compile_: bool, wavelet: str) -> str:
     """Time every method on every shape; returns a markdown table."""
     dwt, idwt = fa.DWT2d(wavelet, "zero"), fa.IDWT2d(wavelet, "zero")
     compiled = torch.compile(dwt) if compile_ else None
     peers = _peers(wavelet)
-    rows = []
-    for shape in SHAPES:
-        x = torch.randn(*shape)
-        y = dwt(x)
-        res = {"clone": median_ms(lambda: x.clone(), repeats)}
-        res["freqattn"] = median_ms(lambda: dwt(x), repeats)
-        if compiled is not None:
-            compiled(x)
-            res["freqattn compiled"] = median_ms(lambda: compiled(x), repeats)
-        res["freqattn inverse"] = median_ms(lambda: idwt(y), repeats)
-        for name, (fwd, inv, _) in peers.items():
-            res[name] = median_ms(lambda f=fwd: f(x), repeats)
-            coeffs = fwd(x)
-            res[f"{name} inverse"] = median_ms(lambda i=inv, c=coeffs: i(c), repeats)
-        x.requires_grad_(True)
-        res["freqattn fwd+bwd"] = median_ms(lambda: dwt(x).sum().backward(), max(3, repeats // 4))
-        for name, (_, _, fwd) in peers.items():
-            res[f"{name} fwd+bwd"] = median_ms(
-                lambda f=fwd: sum(t.sum() for t in _flat(f(x))).backward(), max(3, repeats // 4)
-            )
-        rows.append((shape, res))
+    rows = [(shape, _time_shape(torch.randn(*shape), dwt, idwt, compiled, peers, repeats)) for shape in SHAPES]
     cols = list(rows[0][1])
-    body = []
-    for shape, res in rows:
-        floor = res["clone"]
-        body.append([str(shape)] + [f"{res[c]:.1f} ({res[c] / floor:.1f}x)" for c in cols])
-    return f"{machine()}; wavelet={wavelet!r}, mode='zero', float32, median of {repeats} runs, ms (x clone)\n\n" + table(
-        ["input (B, C, H, W)"] + cols, body
-    )
+    body = [[str(shape)] + [f"{res[c]:.1f} ({res[c] / res['clone']:.1f}x)" for c in cols] for shape, res in rows]
+    head = f"{machine()}; wavelet={wavelet!r}, mode='zero', float32, median of {repeats} runs, ms (x clone)"
+    return head + "\n\n" + table(["input (B, C, H, W)"] + cols, body)
 
 
 def _flat(obj):

@@ -1,0 +1,218 @@
+"""Configuration of the ACT / FEWT policy, with ACT's defaults and the ablation switches."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["FEWTConfig", "BACKBONE_ATTN", "ATTN_PLACEMENTS"]
+
+BACKBONE_ATTN = ("none", "ema", "fe_ema")
+ATTN_PLACEMENTS = ("layer4", "blocks")
+
+
+@dataclass
+class FEWTConfig:
+    """Every setting of the policy network, its loss, optimiser and inference.
+
+    Defaults are ACT's (tonyzhaozh/act README command): hidden 512, 8 heads, 4 encoder layers,
+    7 decoder layers, FFN 3200, dropout 0.1, post-norm, chunk 100, latent 32, KL weight 10, AdamW
+    with lr 1e-5 (backbone 1e-5) and weight decay 1e-4, batch 8.
+
+    Args:
+        state_dim: Proprioception size (ACT: 14 joint positions, grippers normalised).
+        action_dim: Action size (14; 16 for the mobile task: + base linear/angular velocity).
+        use_imu: Feed the base IMU (linear velocity and acceleration) to both encoders (Table V).
+        imu_dim: IMU size (6: 3 linear velocity + 3 linear acceleration).
+        cameras: Camera names, in the order the images are stacked.
+        image_size: ``(H, W)`` of the images the policy sees; datasets resize to it.
+        backbone: timm model name of the image backbone (a ResNet).
+        pretrained_backbone: Load ImageNet weights through timm (needs internet); random init by
+            default.
+        backbone_attn: ``"none"``, ``"ema"`` or ``"fe_ema"``: the freqattn block in the backbone.
+        backbone_attn_placement: ``"layer4"``: one block after ``layer4`` (matches Table I's
+            parameter deltas); ``"blocks"``: one in every residual block, through timm's
+            ``attn_layer``.
+        backbone_attn_factor: Channel groups of the EMA / FE-EMA block.
+        ts_dwt: Put TS-DWT blocks in the transformer encoder.
+        ts_dwt_layers: 0-based encoder layers whose output passes through TS-DWT; ``None`` means
+            the last layer only.
+        hidden_dim: Transformer width.
+        n_heads: Attention heads.
+        dim_feedforward: FFN width.
+        n_encoder_layers: Transformer encoder layers.
+        n_decoder_layers: Transformer decoder layers that exist (and are saved).
+        decoder_output_layer: 1-based decoder layer whose output (after the final LayerNorm) feeds
+            the action head; ``None`` means the last. Note: ACT's code computes 7 layers but, through
+            ``return_intermediate_dec=True`` and ``[0]``, reads the output of the first
+            (tonyzhaozh/act#25); ``act_original`` reproduces that with ``decoder_output_layer=1``.
+            Layers after it cannot change the output and are not run.
+        n_vae_encoder_layers: Layers of the CVAE encoder.
+        pre_norm: Pre-LayerNorm transformer layers (ACT: post-norm).
+        dropout: Dropout in the transformer layers.
+        feedforward_activation: ``"relu"`` (ACT) or ``"gelu"``.
+        chunk_size: Actions predicted per query (k).
+        use_vae: Train as a CVAE; without it z is always 0 and there is no KL term.
+        latent_dim: Size of the style variable z.
+        kl_weight: Weight of the KL term.
+        n_action_steps: Actions executed from each chunk before the next query (no ensembling).
+        temporal_ensemble_coeff: ``k`` of ACT's temporal ensembling weights ``exp(-k i)``, ``i = 0``
+            the oldest prediction (ACT: 0.01); ``None`` disables it (then ``n_action_steps`` applies).
+        lr: AdamW learning rate of everything but the backbone.
+        lr_backbone: AdamW learning rate of the backbone.
+        weight_decay: AdamW weight decay.
+        batch_size: Training batch size.
+        grad_clip_norm: Gradient-norm clipping (``None``: off, as ACT; LeRobot uses 10).
+    """
+
+    # Inputs and outputs.
+    state_dim: int = 14
+    action_dim: int = 14
+    use_imu: bool = False
+    imu_dim: int = 6
+    cameras: tuple[str, ...] = ("top",)
+    image_size: tuple[int, int] = (480, 640)
+
+    # Vision backbone.
+    backbone: str = "resnet18"
+    pretrained_backbone: bool = False
+    backbone_attn: str = "none"
+    backbone_attn_placement: str = "layer4"
+    backbone_attn_factor: int = 32
+
+    # TS-DWT.
+    ts_dwt: bool = False
+    ts_dwt_layers: tuple[int, ...] | None = None
+
+    # Transformer.
+    hidden_dim: int = 512
+    n_heads: int = 8
+    dim_feedforward: int = 3200
+    n_encoder_layers: int = 4
+    n_decoder_layers: int = 7
+    decoder_output_layer: int | None = None
+    n_vae_encoder_layers: int = 4
+    pre_norm: bool = False
+    dropout: float = 0.1
+    feedforward_activation: str = "relu"
+
+    # CVAE and action chunking.
+    chunk_size: int = 100
+    use_vae: bool = True
+    latent_dim: int = 32
+    kl_weight: float = 10.0
+
+    # Inference.
+    n_action_steps: int = 100
+    temporal_ensemble_coeff: float | None = None
+
+    # Optimisation.
+    lr: float = 1e-5
+    lr_backbone: float = 1e-5
+    weight_decay: float = 1e-4
+    batch_size: int = 8
+    grad_clip_norm: float | None = None
+
+    # Free-form note (e.g. the preset name); does not affect the model.
+    name: str = field(default="custom", compare=False)
+
+    def __post_init__(self) -> None:
+        self.cameras = tuple(self.cameras)
+        self.image_size = tuple(self.image_size)
+        if self.ts_dwt_layers is not None:
+            self.ts_dwt_layers = tuple(self.ts_dwt_layers)
+        for name in ("state_dim", "action_dim", "imu_dim", "hidden_dim", "n_heads", "dim_feedforward",
+                     "n_encoder_layers", "n_decoder_layers", "n_vae_encoder_layers", "chunk_size",
+                     "latent_dim", "n_action_steps", "batch_size", "backbone_attn_factor"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+                raise ValueError(f"FEWTConfig.{name} must be a positive int; got {value!r}")
+        if not self.cameras or not all(isinstance(c, str) and c for c in self.cameras):
+            raise ValueError(f"FEWTConfig.cameras must be a non-empty tuple of names; got {self.cameras!r}")
+        if len(set(self.cameras)) != len(self.cameras):
+            raise ValueError(f"FEWTConfig.cameras has duplicates: {self.cameras!r}")
+        if len(self.image_size) != 2 or any(not isinstance(s, int) or s < 32 for s in self.image_size):
+            raise ValueError(f"FEWTConfig.image_size must be (H, W) with H, W >= 32; got {self.image_size!r}")
+        if self.backbone_attn not in BACKBONE_ATTN:
+            raise ValueError(f"FEWTConfig.backbone_attn must be one of {BACKBONE_ATTN}; got {self.backbone_attn!r}")
+        if self.backbone_attn_placement not in ATTN_PLACEMENTS:
+            raise ValueError(
+                f"FEWTConfig.backbone_attn_placement must be one of {ATTN_PLACEMENTS}; "
+                f"got {self.backbone_attn_placement!r}"
+            )
+        if self.hidden_dim % self.n_heads:
+            raise ValueError(
+                f"FEWTConfig.hidden_dim={self.hidden_dim} must be divisible by n_heads={self.n_heads}"
+            )
+        if self.hidden_dim % 2:
+            raise ValueError(f"FEWTConfig.hidden_dim must be even (sine embedding); got {self.hidden_dim}")
+        if self.decoder_output_layer is not None and not 1 <= self.decoder_output_layer <= self.n_decoder_layers:
+            raise ValueError(
+                f"FEWTConfig.decoder_output_layer must be in [1, n_decoder_layers={self.n_decoder_layers}] "
+                f"or None; got {self.decoder_output_layer!r}"
+            )
+        if self.ts_dwt_layers is not None:
+            if not self.ts_dwt:
+                raise ValueError("FEWTConfig.ts_dwt_layers is set but ts_dwt is False")
+            bad = [i for i in self.ts_dwt_layers if not isinstance(i, int) or not 0 <= i < self.n_encoder_layers]
+            if bad or not self.ts_dwt_layers:
+                raise ValueError(
+                    f"FEWTConfig.ts_dwt_layers must be 0-based encoder layer indices in "
+                    f"[0, {self.n_encoder_layers}); got {self.ts_dwt_layers!r}"
+                )
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"FEWTConfig.dropout must be in [0, 1); got {self.dropout!r}")
+        if self.feedforward_activation not in ("relu", "gelu"):
+            raise ValueError(
+                f"FEWTConfig.feedforward_activation must be 'relu' or 'gelu'; got {self.feedforward_activation!r}"
+            )
+        if self.n_action_steps > self.chunk_size:
+            raise ValueError(
+                f"FEWTConfig.n_action_steps={self.n_action_steps} cannot exceed chunk_size={self.chunk_size}"
+            )
+        if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
+            # Note: ensembling queries the policy every step, as ACT's --temporal_agg.
+            raise ValueError(
+                f"temporal ensembling queries every step: set n_action_steps=1 "
+                f"(got {self.n_action_steps}) with temporal_ensemble_coeff={self.temporal_ensemble_coeff}"
+            )
+        for name in ("lr", "lr_backbone", "weight_decay", "kl_weight"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or value < 0:
+                raise ValueError(f"FEWTConfig.{name} must be a non-negative number; got {value!r}")
+        if self.grad_clip_norm is not None and self.grad_clip_norm <= 0:
+            raise ValueError(f"FEWTConfig.grad_clip_norm must be positive or None; got {self.grad_clip_norm!r}")
+
+    @property
+    def encoder_ts_dwt_layers(self) -> tuple[int, ...]:
+        """The encoder layers followed by TS-DWT (empty when ``ts_dwt`` is off)."""
+        if not self.ts_dwt:
+            return ()
+        return self.ts_dwt_layers if self.ts_dwt_layers is not None else (self.n_encoder_layers - 1,)
+
+    @property
+    def decoder_layers_run(self) -> int:
+        """How many decoder layers the forward pass computes."""
+        return self.decoder_output_layer or self.n_decoder_layers
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form, for checkpoints and JSON."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> FEWTConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise a ValueError."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"FEWTConfig: unknown keys {unknown} (from a newer or incompatible version?)")
+        return cls(**data)
+
+    def replace(self, **overrides: Any) -> FEWTConfig:
+        """A validated copy with some fields changed."""
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(overrides) - names)
+        if unknown:
+            raise ValueError(f"FEWTConfig has no fields {unknown}; valid fields: {sorted(names)}")
+        return dataclasses.replace(self, **overrides)
