@@ -1,3 +1,7 @@
 """fewt_policy: ACT's CVAE transformer and FEWT, built from freqattn blocks."""
 
-__all__: list[str] = []
+from .configuration_fewt import FEWTConfig
+from .modeling_fewt import FEWT, FEWTPolicy, TemporalEnsembler
+from .presets import PRESETS, SCALES, make_config, make_policy
+
+__all__ = ["FEWT", "FEWTConfig", "FEWTPolicy", "PRESETS", "SCALES", "TemporalEnsembler", "make_config", "make_policy"]
