@@ -2,6 +2,7 @@
 
 Subcommands:
     blocks  Parameters, FLOPs and CPU latency of each freqattn block inside a timm ResNet18.
+    train   Train a preset on a directory of ACT-layout HDF5 episodes.
 """
 
 from __future__ import annotations
@@ -42,6 +43,36 @@ def _cmd_blocks(args: argparse.Namespace) -> int:
     return 0
 
 
+def parse_override(text: str) -> tuple[str, object]:
+    """Parse ``key=value`` with a JSON value (``chunk_size=50``, ``cameras=["top"]``, ``ts_dwt=true``)."""
+    import json
+
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"expected key=value; got {text!r}")
+    try:
+        parsed = json.loads(value)
+    except json.JSONDecodeError:
+        parsed = value  # a bare string
+    if isinstance(parsed, list):
+        parsed = tuple(parsed)
+    return key, parsed
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from .train import TrainConfig, train
+
+    cfg = TrainConfig(
+        data=args.data, preset=args.preset, scale=args.scale, steps=args.steps, out=args.out, seed=args.seed,
+        batch_size=args.batch_size, val_every=args.val_every, save_every=args.save_every, log_every=args.log_every,
+        num_workers=args.workers, bf16=args.bf16, compile=args.compile, device=args.device, resume=args.resume,
+        overrides=dict(args.set or []),
+    )
+    summary = train(cfg)
+    logging.getLogger("fewt").info("done: %s", summary)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``fewt``."""
     parser = argparse.ArgumentParser(prog="fewt", description="FEWT / freqattn command line")
@@ -54,6 +85,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=int, default=5, help="timed repetitions per measurement")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch default)")
     p.set_defaults(func=_cmd_blocks)
+
+    from .presets import PRESETS, SCALES
+
+    p = sub.add_parser("train", help="train a preset on ACT-layout HDF5 episodes")
+    p.add_argument("--preset", default="fewt", choices=sorted(PRESETS))
+    p.add_argument("--scale", default="full", choices=sorted(SCALES))
+    p.add_argument("--data", required=True, help="directory of episode_*.hdf5")
+    p.add_argument("--steps", type=int, required=True)
+    p.add_argument("--out", default="runs/train")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--val-every", type=int, default=500)
+    p.add_argument("--save-every", type=int, default=500)
+    p.add_argument("--log-every", type=int, default=10)
+    p.add_argument("--workers", type=int, default=0, help="DataLoader workers")
+    p.add_argument("--bf16", action="store_true", help="bfloat16 autocast")
+    p.add_argument("--compile", action="store_true", help="torch.compile the network")
+    p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument("--set", type=parse_override, action="append", metavar="KEY=VALUE",
+                   help="override a policy config field (JSON value), repeatable")
+    p.set_defaults(func=_cmd_train)
     return parser
 
 

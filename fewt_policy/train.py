@@ -1,0 +1,408 @@
+"""Training: ``fewt train --preset fewt --data DIR --steps N [--out RUN]``.
+
+A step-based loop (ACT's 2000 "epochs" of 40 episodes at batch 8 are about 10k steps) with
+periodic validation, CSV and TensorBoard scalars (loss, L1, KL, lr, grad norm, every FE-EMA
+alpha), atomic best/last checkpoints and exact resumption. Under ``torchrun`` it trains with DDP
+(NCCL on GPUs, gloo on CPUs).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import logging
+import math
+import os
+import random
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader
+
+from freqattn import FEEMA
+
+from .configuration_fewt import FEWTConfig
+from .dataset import ChunkSampler, EpisodeDataset, compute_norm_stats, list_episodes, split_episodes
+from .modeling_fewt import FEWTPolicy
+from .presets import make_config
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["TrainConfig", "train", "save_checkpoint", "load_checkpoint", "load_policy", "alpha_values",
+           "CheckpointError", "CHECKPOINT_FORMAT"]
+
+CHECKPOINT_FORMAT = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint cannot be used: corrupt, another format version, or an incompatible config."""
+
+
+@dataclass
+class TrainConfig:
+    """A training run.
+
+    Args:
+        data: Directory of ``episode_*.hdf5`` files.
+        preset: Policy preset (see ``fewt_policy.PRESETS``).
+        scale: ``"full"`` or ``"cpu"``.
+        steps: Total gradient steps.
+        out: Run directory (checkpoints, ``metrics.csv``, TensorBoard events, ``config.json``).
+        seed: Seed of initialisation, sampling, dropout and the CVAE noise.
+        batch_size: Per-process batch size (``None``: the policy config's).
+        val_fraction: Fraction of episodes held out for validation (by episode).
+        val_every: Validate (and save ``best.pt`` if better) every this many steps.
+        val_batches: Validation batches per validation (fixed samples).
+        save_every: Write ``last.pt`` every this many steps (and at the end).
+        log_every: Log scalars every this many steps.
+        num_workers: DataLoader workers.
+        bf16: bfloat16 autocast.
+        compile: ``torch.compile`` the network.
+        device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
+        resume: Continue from ``out/last.pt``.
+        overrides: Policy config field overrides (e.g. ``{"chunk_size": 50}``).
+        progress: Show a tqdm progress bar.
+        tensorboard: Write TensorBoard scalars.
+    """
+
+    data: str
+    preset: str = "fewt"
+    scale: str = "full"
+    steps: int = 10_000
+    out: str = "runs/train"
+    seed: int = 0
+    batch_size: int | None = None
+    val_fraction: float = 0.2
+    val_every: int = 500
+    val_batches: int = 4
+    save_every: int = 500
+    log_every: int = 10
+    num_workers: int = 0
+    bf16: bool = False
+    compile: bool = False
+    device: str = "auto"
+    resume: bool = False
+    overrides: dict[str, Any] = field(default_factory=dict)
+    progress: bool = True
+    tensorboard: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "val_every", "val_batches", "save_every", "log_every"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value <= 0:
+                raise ValueError(f"TrainConfig.{name} must be a positive int; got {value!r}")
+        if self.batch_size is not None and (not isinstance(self.batch_size, int) or self.batch_size <= 0):
+            raise ValueError(f"TrainConfig.batch_size must be a positive int or None; got {self.batch_size!r}")
+        if self.num_workers < 0:
+            raise ValueError(f"TrainConfig.num_workers must be >= 0; got {self.num_workers!r}")
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ValueError(f"TrainConfig.device must be 'auto', 'cpu' or 'cuda'; got {self.device!r}")
+
+    def policy_config(self) -> FEWTConfig:
+        """The policy config this run trains."""
+        return make_config(self.preset, self.scale, **self.overrides)
+
+
+# ----------------------------------------------------------------------------------------------
+# checkpoints
+
+
+def _version() -> str:
+    from freqattn import __version__
+
+    return __version__
+
+
+def _rng_state() -> dict[str, Any]:
+    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: Mapping[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def _atomic_save(obj: Any, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def save_checkpoint(path: str | os.PathLike, policy: FEWTPolicy, **extra: Any) -> None:
+    """Write a checkpoint atomically: model, config, normalisation stats, version, and ``extra``."""
+    obj = {
+        "format": CHECKPOINT_FORMAT,
+        "version": _version(),
+        "config": policy.config.to_dict(),
+        "model": policy.state_dict(),
+        **extra,
+    }
+    _atomic_save(obj, Path(path))
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a checkpoint and check its format; raises CheckpointError with the reason."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # noqa: BLE001 - any unpickling failure means a corrupt file
+        raise CheckpointError(f"checkpoint {str(path)!r} cannot be read (truncated or corrupt?): {err}") from err
+    if not isinstance(ckpt, dict) or "config" not in ckpt or "model" not in ckpt:
+        raise CheckpointError(f"{str(path)!r} is not a fewt_policy checkpoint")
+    if ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(
+            f"{str(path)!r} has checkpoint format {ckpt.get('format')!r} (package {ckpt.get('version')!r}); "
+            f"this version ({_version()}) reads format {CHECKPOINT_FORMAT}"
+        )
+    return ckpt
+
+
+def load_policy(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> FEWTPolicy:
+    """A policy from its checkpoint alone: config and normalisation stats are inside."""
+    ckpt = load_checkpoint(path)
+    try:
+        config = FEWTConfig.from_dict(ckpt["config"])
+    except (TypeError, ValueError) as err:
+        raise CheckpointError(f"{str(path)!r}: incompatible config: {err}") from err
+    policy = FEWTPolicy(config)
+    try:
+        policy.load_state_dict(ckpt["model"])
+    except RuntimeError as err:
+        raise CheckpointError(f"{str(path)!r}: weights do not match the config: {err}") from err
+    return policy.to(map_location).eval()
+
+
+def alpha_values(model: torch.nn.Module) -> dict[str, float]:
+    """The last-pass alpha of every FE-EMA module of ``model``, by module name."""
+    return {name: float(m.last_alpha) for name, m in model.named_modules() if isinstance(m, FEEMA)}
+
+
+# ----------------------------------------------------------------------------------------------
+# the loop
+
+
+def _dist_info() -> tuple[int, int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    return int(os.environ.get("RANK", "0")), int(os.environ.get("LOCAL_RANK", "0")), world
+
+
+def _collate(samples: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    return {k: torch.stack([s[k] for s in samples]) for k in samples[0]}
+
+
+def _to(batch: Mapping[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+class _Logger:
+    """CSV (always) and TensorBoard (optional) scalars, rank 0 only."""
+
+    def __init__(self, out: Path, tensorboard: bool, resume_step: int) -> None:
+        self.path = out / "metrics.csv"
+        self.fields: list[str] | None = None
+        if resume_step and self.path.exists():
+            self._truncate_after(resume_step)
+        self.writer = None
+        if tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+
+                self.writer = SummaryWriter(str(out / "tb"), purge_step=resume_step or None)
+            except ImportError:
+                logger.warning("tensorboard is not installed; writing CSV only")
+
+    def _truncate_after(self, step: int) -> None:
+        # Rows logged after the checkpoint we resume from would be duplicated: drop them.
+        with open(self.path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        kept = [r for r in rows if int(r["step"]) <= step]
+        if rows:
+            fields = list(rows[0].keys())
+            tmp = self.path.with_suffix(".tmp")
+            with open(tmp, "w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=fields)
+                w.writeheader()
+                w.writerows(kept)
+            os.replace(tmp, self.path)
+
+    def log(self, step: int, scalars: Mapping[str, float]) -> None:
+        row = {"step": step, **scalars}
+        new_file = not self.path.exists()
+        if new_file or self.fields is None:
+            self.fields = list(row) if new_file else self._header()
+        missing = [k for k in row if k not in self.fields]
+        if missing:  # a new column (e.g. the first validation): rewrite with the wider header
+            self._widen(self.fields + missing)
+        with open(self.path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=self.fields)
+            if new_file:
+                w.writeheader()
+            w.writerow(row)
+        if self.writer is not None:
+            for k, v in scalars.items():
+                self.writer.add_scalar(k, v, step)
+
+    def _header(self) -> list[str]:
+        with open(self.path, newline="") as f:
+            return next(csv.reader(f))
+
+    def _widen(self, fields: list[str]) -> None:
+        with open(self.path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        tmp = self.path.with_suffix(".tmp")
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=fields)
+            w.writeheader()
+            w.writerows(rows)
+        os.replace(tmp, self.path)
+        self.fields = fields
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+@torch.no_grad()
+def _validate(policy: FEWTPolicy, dataset: EpisodeDataset, cfg: TrainConfig, batch: int, device, autocast) -> float:
+    sampler = ChunkSampler(dataset.lengths, batch, seed=cfg.seed + 1, num_steps=cfg.val_batches)
+    keys = list(sampler)
+    was_training = policy.training
+    policy.eval()
+    losses = []
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.seed + 2)  # the CVAE noise of validation is fixed and leaves training's RNG alone
+        for i in range(cfg.val_batches):
+            b = _to(_collate([dataset[k] for k in keys[i * batch : (i + 1) * batch]]), device)
+            with autocast():
+                loss, _ = policy(b)
+            losses.append(float(loss))
+    policy.train(was_training)
+    return float(np.mean(losses))
+
+
+def train(cfg: TrainConfig) -> dict[str, Any]:
+    """Run (or resume) a training run; returns a summary (final step, best val loss, paths)."""
+    from tqdm import tqdm
+
+    rank, local_rank, world = _dist_info()
+    distributed = world > 1
+    if cfg.device == "auto":
+        device = torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
+    else:
+        device = torch.device(f"cuda:{local_rank}" if cfg.device == "cuda" else "cpu")
+    if distributed and not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
+    out = Path(cfg.out)
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+
+    pcfg = cfg.policy_config()
+    batch_size = cfg.batch_size or pcfg.batch_size
+    files = list_episodes(cfg.data)
+    train_files, val_files = split_episodes(files, cfg.val_fraction, cfg.seed)
+    train_set = EpisodeDataset(train_files, pcfg)
+    val_set = EpisodeDataset(val_files, pcfg) if val_files else None
+
+    last_path, best_path = out / "last.pt", out / "best.pt"
+    ckpt = None
+    if cfg.resume and last_path.exists():
+        ckpt = load_checkpoint(last_path)
+        if ckpt["config"] != pcfg.to_dict():
+            raise CheckpointError(f"{last_path}: was trained with another policy config; use a new --out")
+
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    random.seed(cfg.seed)
+    policy = FEWTPolicy(pcfg, stats=compute_norm_stats(train_files, pcfg.use_imu)).to(device)
+    optimizer = torch.optim.AdamW(policy.parameter_groups(), lr=pcfg.lr, weight_decay=pcfg.weight_decay)
+    start_step, best_val = 0, math.inf
+    if ckpt is not None:
+        policy.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        start_step, best_val = ckpt["step"], ckpt.get("best_val", math.inf)
+        _set_rng_state(ckpt["rng"])
+        logger.info("resumed %s at step %d", last_path, start_step)
+    if rank == 0:
+        (out / "config.json").write_text(json.dumps({"train": dataclasses.asdict(cfg), "policy": pcfg.to_dict()},
+                                                    indent=2, default=str))
+
+    model: torch.nn.Module = policy
+    if cfg.compile:
+        policy.model = torch.compile(policy.model)
+    if distributed:
+        unused = pcfg.decoder_layers_run < pcfg.n_decoder_layers
+        model = torch.nn.parallel.DistributedDataParallel(
+            policy, device_ids=[local_rank] if device.type == "cuda" else None, find_unused_parameters=unused
+        )
+
+    def autocast():
+        return torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16)
+
+    remaining = cfg.steps - start_step
+    sampler = ChunkSampler(train_set.lengths, batch_size, cfg.seed, start_step, rank, world, num_steps=max(remaining, 0))
+    loader = DataLoader(train_set, batch_size=batch_size, sampler=sampler, num_workers=cfg.num_workers,
+                        collate_fn=_collate, persistent_workers=False)
+    log = _Logger(out, cfg.tensorboard, start_step) if rank == 0 else None
+    params = [p for p in policy.parameters() if p.requires_grad]
+    policy.train()
+    step = start_step
+    t0 = time.perf_counter()
+    bar = tqdm(total=cfg.steps, initial=start_step, desc="Training", unit="step", disable=not cfg.progress or rank)
+    try:
+        for batch in loader:
+            batch = _to(batch, device)
+            with autocast():
+                loss, info = model(batch)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            max_norm = pcfg.grad_clip_norm if pcfg.grad_clip_norm is not None else float("inf")
+            grad_norm = float(torch.nn.utils.clip_grad_norm_(params, max_norm))
+            optimizer.step()
+            step += 1
+            bar.update(1)
+            bar.set_postfix(loss=f"{info['loss']:.3f}")
+            if log is not None and (step % cfg.log_every == 0 or step == cfg.steps):
+                scalars = {"train/loss": info["loss"], "train/l1": info["l1"], "train/kl": info["kl"],
+                           "train/lr": optimizer.param_groups[0]["lr"], "train/grad_norm": grad_norm,
+                           "train/samples_per_s": (step - start_step) * batch_size * world / (time.perf_counter() - t0)}
+                scalars.update({f"alpha/{k}": v for k, v in alpha_values(policy).items()})
+                log.log(step, scalars)
+            if val_set is not None and (step % cfg.val_every == 0 or step == cfg.steps):
+                val = _validate(policy, val_set, cfg, batch_size, device, autocast)
+                if log is not None:
+                    log.log(step, {"val/loss": val})
+                if val < best_val:
+                    best_val = val
+                    if rank == 0:
+                        save_checkpoint(best_path, policy, step=step, val_loss=val, stats_source=train_files)
+            if rank == 0 and (step % cfg.save_every == 0 or step == cfg.steps):
+                save_checkpoint(last_path, policy, step=step, optimizer=optimizer.state_dict(), rng=_rng_state(),
+                                best_val=best_val, train_config=dataclasses.asdict(cfg))
+    finally:
+        bar.close()
+        if log is not None:
+            log.close()
+        train_set.close()
+        if val_set is not None:
+            val_set.close()
+    if val_set is None and rank == 0:  # no validation split: the last weights are the best we know
+        save_checkpoint(best_path, policy, step=step, val_loss=None)
+    if distributed:
+        dist.barrier()
+    return {"step": step, "best_val": best_val, "last": str(last_path), "best": str(best_path),
+            "train_episodes": len(train_files), "val_episodes": len(val_files)}

@@ -1,0 +1,46 @@
+"""Tiny ACT-layout episodes written with h5py directly, independent of our own recorder."""
+
+from pathlib import Path
+
+import numpy as np
+
+from fewt_policy import make_config
+
+TINY = dict(
+    image_size=(64, 64), hidden_dim=32, n_heads=2, dim_feedforward=64, n_encoder_layers=2,
+    n_vae_encoder_layers=1, chunk_size=8, n_action_steps=8, latent_dim=4, backbone_attn_factor=8,
+    dropout=0.0,
+)
+
+
+def write_episodes(root: Path, n: int = 3, length: int = 24, cameras=("top",), size=(64, 64), imu=False,
+                   state_dim=14, action_dim=14, seed=0, sim=True):
+    import h5py
+
+    root.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    for i in range(n):
+        t = np.linspace(0, 1, length)[:, None]
+        qpos = np.sin(2 * np.pi * (t + rng.uniform(0, 1, (1, state_dim))))
+        action = np.roll(qpos, -1, axis=0)[:, :action_dim] if action_dim <= state_dim else np.concatenate(
+            [np.roll(qpos, -1, axis=0), np.zeros((length, action_dim - state_dim))], 1)
+        with h5py.File(root / f"episode_{i}.hdf5", "w") as f:
+            f.attrs["sim"] = sim
+            obs = f.create_group("observations")
+            obs.create_dataset("qpos", data=qpos.astype(np.float32))
+            obs.create_dataset("qvel", data=np.gradient(qpos, axis=0).astype(np.float32))
+            f.create_dataset("action", data=action.astype(np.float32))
+            img = obs.create_group("images")
+            for c, cam in enumerate(cameras):
+                frames = np.zeros((length, *size, 3), dtype=np.uint8)
+                for k in range(length):  # a bright square moving with time, so images carry the phase
+                    x = int(k * (size[1] - 16) / max(length - 1, 1))
+                    frames[k, 20:36, x : x + 16, c % 3] = 255
+                img.create_dataset(cam, data=frames, chunks=(1, *size, 3))
+            if imu:
+                obs.create_dataset("imu", data=rng.standard_normal((length, 6)).astype(np.float32))
+    return root
+
+
+def tiny_config(preset="act", **kw):
+    return make_config(preset, **{**TINY, **kw})
