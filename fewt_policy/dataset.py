@@ -122,7 +122,8 @@ def read_episode_info(path: str) -> EpisodeInfo:
                 raise DatasetError(f"{path}: '/compress_len' has shape {clen.shape}; expected {(len(cameras), length)}")
         has_imu = "/observations/imu" in f
         if has_imu and f["/observations/imu"].shape[0] != length:
-            raise DatasetError(f"{path}: '/observations/imu' has {f['/observations/imu'].shape[0]} steps; expected {length}")
+            n = f["/observations/imu"].shape[0]
+            raise DatasetError(f"{path}: '/observations/imu' has {n} steps; expected {length}")
         return EpisodeInfo(
             path=path,
             length=length,
@@ -139,7 +140,9 @@ def read_episode_info(path: str) -> EpisodeInfo:
 def check_compatible(info: EpisodeInfo, config: FEWTConfig) -> None:
     """Raise a DatasetError when an episode cannot feed a policy with ``config``."""
     if info.state_dim != config.state_dim:
-        raise DatasetError(f"{info.path}: qpos has {info.state_dim} dims; the config expects state_dim={config.state_dim}")
+        raise DatasetError(
+            f"{info.path}: qpos has {info.state_dim} dims; the config expects state_dim={config.state_dim}"
+        )
     if info.action_dim != config.action_dim:
         raise DatasetError(
             f"{info.path}: action has {info.action_dim} dims; the config expects action_dim={config.action_dim}"
@@ -252,7 +255,9 @@ class EpisodeDataset(Dataset):
         else:
             img = f[f"/observations/images/{cam}"][t]
         if img.ndim != 3 or img.shape[-1] != 3:
-            raise DatasetError(f"{info.path}: '/observations/images/{cam}' frame has shape {img.shape}; expected (H, W, 3)")
+            raise DatasetError(
+                f"{info.path}: '/observations/images/{cam}' frame has shape {img.shape}; expected (H, W, 3)"
+            )
         x = torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).float() / 255.0  # (3, H, W)
         if tuple(x.shape[1:]) != self.config.image_size:
             x = F.interpolate(x[None], size=self.config.image_size, mode="bilinear", antialias=True,

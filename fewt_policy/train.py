@@ -354,7 +354,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         return torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16)
 
     remaining = cfg.steps - start_step
-    sampler = ChunkSampler(train_set.lengths, batch_size, cfg.seed, start_step, rank, world, num_steps=max(remaining, 0))
+    sampler = ChunkSampler(train_set.lengths, batch_size, cfg.seed, start_step, rank, world, max(remaining, 0))
     loader = DataLoader(train_set, batch_size=batch_size, sampler=sampler, num_workers=cfg.num_workers,
                         collate_fn=_collate, persistent_workers=False)
     log = _Logger(out, cfg.tensorboard, start_step) if rank == 0 else None

@@ -110,7 +110,7 @@ def test_temporal_ensembler_matches_offline_reference():
     ens = TemporalEnsembler(coeff, k)
     for t in range(steps):
         online = ens.update(chunks[t])
-        populated = [s for s in range(max(0, t - k + 1), t + 1)]  # oldest first
+        populated = list(range(max(0, t - k + 1), t + 1))  # oldest first
         preds = buf[populated, t]
         w = torch.exp(-coeff * torch.arange(len(populated), dtype=torch.float32))
         offline = (preds * (w / w.sum())[:, None]).sum(0)
