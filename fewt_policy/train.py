@@ -355,8 +355,10 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
 
     remaining = cfg.steps - start_step
     sampler = ChunkSampler(train_set.lengths, batch_size, cfg.seed, start_step, rank, world, max(remaining, 0))
+    # Note: the loader gets its own generator; otherwise creating its iterator draws from the global RNG
+    # and a resumed run would see other dropout masks and CVAE noise than an uninterrupted one.
     loader = DataLoader(train_set, batch_size=batch_size, sampler=sampler, num_workers=cfg.num_workers,
-                        collate_fn=_collate, persistent_workers=False)
+                        collate_fn=_collate, generator=torch.Generator().manual_seed(cfg.seed))
     log = _Logger(out, cfg.tensorboard, start_step) if rank == 0 else None
     params = [p for p in policy.parameters() if p.requires_grad]
     policy.train()

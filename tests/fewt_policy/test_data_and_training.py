@@ -1,0 +1,268 @@
+"""Dataset reading (ours and ACT/act++ variants), sampling, training, checkpoints, resume, DDP."""
+
+import csv
+import os
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from fewt_policy.dataset import (
+    ChunkSampler,
+    DatasetError,
+    EpisodeDataset,
+    compute_norm_stats,
+    list_episodes,
+    read_episode_info,
+    split_episodes,
+)
+from fewt_policy.train import CheckpointError, TrainConfig, load_checkpoint, load_policy, save_checkpoint, train
+from tests.fewt_policy.episodes import TINY, tiny_config, write_episodes
+
+
+def _losses(run_dir):
+    with open(run_dir / "metrics.csv") as f:
+        return [(int(r["step"]), float(r["train/loss"])) for r in csv.DictReader(f) if r.get("train/loss")]
+
+
+def _train_cfg(data, out, **kw):
+    base = dict(data=str(data), preset="act", steps=6, out=str(out), val_every=3, val_batches=1, save_every=3,
+                log_every=1, progress=False, tensorboard=False, batch_size=2,
+                overrides=dict(TINY, dropout=0.1))
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+# -- dataset --------------------------------------------------------------------------------------
+
+
+def test_sample_layout_and_padding(tiny_data):
+    cfg = tiny_config(chunk_size=8)
+    ds = EpisodeDataset(list_episodes(tiny_data), cfg)
+    with h5py.File(ds.files[1]) as f:
+        action, qpos = f["/action"][()], f["/observations/qpos"][()]
+    s = ds[(1, 20)]  # 4 steps left in a 24-step episode
+    assert s["images"].shape == (1, 3, 64, 64) and s["images"].dtype == torch.float32
+    assert s["images"].min() >= 0.0 and s["images"].max() <= 1.0
+    np.testing.assert_allclose(s["qpos"].numpy(), qpos[20])
+    np.testing.assert_allclose(s["actions"][:4].numpy(), action[20:24])
+    assert s["is_pad"].tolist() == [False] * 4 + [True] * 4
+    assert torch.all(s["actions"][4:] == 0)
+
+
+def test_real_data_actions_are_shifted_like_act(tmp_path):
+    data = write_episodes(tmp_path / "real", n=1, sim=False)
+    ds = EpisodeDataset(list_episodes(data), tiny_config())
+    with h5py.File(ds.files[0]) as f:
+        action = f["/action"][()]
+    np.testing.assert_allclose(ds[(0, 5)]["actions"].numpy(), action[4:12])
+
+
+def test_images_are_resized_to_the_config(tmp_path):
+    data = write_episodes(tmp_path / "big", n=1, size=(96, 128))
+    s = EpisodeDataset(list_episodes(data), tiny_config())[(0, 0)]
+    assert s["images"].shape == (1, 3, 64, 64)
+
+
+def test_act_plus_plus_jpeg_compressed_variant(tmp_path):
+    cv2 = pytest.importorskip("cv2")
+    raw = write_episodes(tmp_path / "raw", n=1, cameras=("cam_high", "cam_left_wrist"), imu=True)
+    src = list_episodes(raw)[0]
+    dst = tmp_path / "comp"
+    dst.mkdir()
+    with h5py.File(src) as f, h5py.File(dst / "episode_0.hdf5", "w") as g:
+        for key in ("/observations/qpos", "/observations/qvel", "/action", "/observations/imu"):
+            g.create_dataset(key, data=f[key][()])
+        g.attrs["sim"] = True
+        g.attrs["compress"] = True
+        cams = list(f["/observations/images"])
+        quality = [cv2.IMWRITE_JPEG_QUALITY, 95]
+        encoded = {c: [cv2.imencode(".jpg", im, quality)[1] for im in f[f"/observations/images/{c}"]] for c in cams}
+        max_len = max(len(e) for v in encoded.values() for e in v)
+        lens = np.zeros((len(cams), 24), dtype=np.int64)
+        for ci, c in enumerate(cams):
+            arr = np.zeros((24, max_len), dtype=np.uint8)
+            for t, e in enumerate(encoded[c]):
+                arr[t, : len(e)] = e[:, 0] if e.ndim == 2 else e
+                lens[ci, t] = len(e)
+            g.create_dataset(f"/observations/images/{c}", data=arr)
+        g.create_dataset("/compress_len", data=lens)
+    cfg = tiny_config(cameras=("cam_left_wrist",), use_imu=True)
+    ours = EpisodeDataset(list_episodes(dst), cfg)[(0, 7)]
+    ref = EpisodeDataset([src], cfg)[(0, 7)]
+    assert ours["images"].shape == ref["images"].shape
+    assert (ours["images"] - ref["images"]).abs().mean() < 0.02  # JPEG at quality 95
+    np.testing.assert_allclose(ours["imu"].numpy(), ref["imu"].numpy())
+
+
+def test_norm_stats_match_numpy(tiny_data):
+    files = list_episodes(tiny_data)
+    stats = compute_norm_stats(files)
+    qpos = np.concatenate([h5py.File(p)["/observations/qpos"][()] for p in files])
+    np.testing.assert_allclose(stats["qpos"]["mean"].numpy(), qpos.mean(0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(stats["qpos"]["std"].numpy(), np.clip(qpos.std(0), 1e-2, None), rtol=1e-5)
+
+
+def test_split_is_by_episode_and_seeded():
+    files = [f"episode_{i}.hdf5" for i in range(10)]
+    train, val = split_episodes(files, 0.2, seed=3)
+    assert len(val) == 2 and not set(train) & set(val) and sorted(train + val) == sorted(files)
+    assert split_episodes(files, 0.2, seed=3) == (train, val)
+
+
+def test_sampler_is_stateless_and_partitions_ranks():
+    lengths = [10, 20, 30]
+    full = list(ChunkSampler(lengths, 4, seed=1, num_steps=6))
+    resumed = list(ChunkSampler(lengths, 4, seed=1, start_step=3, num_steps=3))
+    assert resumed == full[12:]
+    r0 = list(ChunkSampler(lengths, 2, seed=1, rank=0, world_size=2, num_steps=6))
+    r1 = list(ChunkSampler(lengths, 2, seed=1, rank=1, world_size=2, num_steps=6))
+    interleaved = [k for s in range(6) for k in r0[2 * s : 2 * s + 2] + r1[2 * s : 2 * s + 2]]
+    assert interleaved == list(ChunkSampler(lengths, 4, seed=1, num_steps=6))
+    assert all(0 <= t < lengths[e] for e, t in full)
+
+
+@pytest.mark.parametrize(
+    "corrupt, match",
+    [
+        (lambda f: f.__delitem__("/action"), r"episode_0\.hdf5: missing key '/action'"),
+        (lambda f: (f.__delitem__("/action"), f.create_dataset("/action", data=np.zeros((5, 14)))),
+         "'/action' has 5 steps"),
+        (lambda f: (f.__delitem__("/observations/images/top"),
+                    f.create_dataset("/observations/images/top", data=np.zeros((3, 8, 8, 3), np.uint8))),
+         "'/observations/images/top' has 3 steps"),
+    ],
+)
+def test_corrupted_files_name_file_and_key(tiny_data, corrupt, match):
+    path = list_episodes(tiny_data)[0]
+    with h5py.File(path, "a") as f:
+        corrupt(f)
+    with pytest.raises(DatasetError, match=match):
+        read_episode_info(path)
+
+
+def test_truncated_file_and_incompatible_config(tiny_data):
+    path = list_episodes(tiny_data)[0]
+    with open(path, "r+b") as f:
+        f.truncate(os.path.getsize(path) // 2)
+    with pytest.raises(DatasetError, match="episode_0.hdf5: cannot be opened"):
+        read_episode_info(path)
+    files = list_episodes(tiny_data)[1:]
+    with pytest.raises(DatasetError, match="qpos has 14 dims; the config expects state_dim=12"):
+        EpisodeDataset(files, tiny_config(state_dim=12))
+    with pytest.raises(DatasetError, match=r"cameras \['angle'\] are missing"):
+        EpisodeDataset(files, tiny_config(cameras=("angle",)))
+    with pytest.raises(DatasetError, match="'/observations/imu'"):
+        EpisodeDataset(files, tiny_config(use_imu=True))
+
+
+# -- training -------------------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_tiny_policy_overfits_one_episode(tmp_path):
+    data = write_episodes(tmp_path / "one", n=1, length=16, size=(48, 48))
+    cfg = TrainConfig(data=str(data), preset="act", steps=200, out=str(tmp_path / "run"), val_fraction=0.0,
+                      log_every=10, save_every=1000, progress=False, tensorboard=False, batch_size=8,
+                      overrides=dict(TINY, image_size=(48, 48), lr=1e-3, lr_backbone=1e-3, kl_weight=1.0))
+    train(cfg)
+    losses = _losses(tmp_path / "run")
+    with open(tmp_path / "run" / "metrics.csv") as f:
+        l1 = [float(r["train/l1"]) for r in csv.DictReader(f)]
+    assert l1[0] > 0.5 and l1[-1] < 0.1, l1
+    assert losses[-1][0] == 200
+    policy = load_policy(tmp_path / "run" / "last.pt")
+    ds = EpisodeDataset(list_episodes(data), policy.config)
+    errs = []
+    for t in range(16):
+        s = ds[(0, t)]
+        pred = policy.predict_action_chunk({"qpos": s["qpos"][None], "images": s["images"][None]})[0]
+        valid = ~s["is_pad"]
+        errs.append(((pred[valid] - s["actions"][valid]).abs() / policy.actions_std).mean().item())
+    assert np.mean(errs) < 0.2  # inference (z = 0, eval mode) reproduces the demonstration
+
+
+def test_resume_continues_exactly(tiny_data, tmp_path):
+    full = tmp_path / "full"
+    train(_train_cfg(tiny_data, full))
+    part = tmp_path / "part"
+    train(_train_cfg(tiny_data, part, steps=3))  # "killed" after step 3 (last.pt written at 3)
+    train(_train_cfg(tiny_data, part, steps=6, resume=True))
+    assert _losses(part) == _losses(full)
+    assert [s for s, _ in _losses(part)] == [1, 2, 3, 4, 5, 6]
+    a, b = load_checkpoint(full / "last.pt"), load_checkpoint(part / "last.pt")
+    for k in a["model"]:
+        torch.testing.assert_close(a["model"][k], b["model"][k])
+
+
+def test_seeded_runs_repeat_and_checkpoint_round_trip(tiny_data, tmp_path):
+    train(_train_cfg(tiny_data, tmp_path / "a", steps=3))
+    train(_train_cfg(tiny_data, tmp_path / "b", steps=3))
+    assert _losses(tmp_path / "a") == _losses(tmp_path / "b")
+    ckpt = load_checkpoint(tmp_path / "a" / "last.pt")
+    assert {"model", "optimizer", "rng", "step", "config", "version", "format"} <= set(ckpt)
+    policy = load_policy(tmp_path / "a" / "best.pt")
+    assert policy.actions_std.ne(1).any()  # normalisation stats travel inside
+    obs = {"qpos": torch.zeros(1, 14), "images": torch.rand(1, 1, 3, 64, 64)}
+    again = load_policy(tmp_path / "a" / "best.pt")
+    torch.testing.assert_close(policy.predict_action_chunk(obs), again.predict_action_chunk(obs))
+
+
+def test_bad_checkpoints_raise(tiny_data, tmp_path):
+    train(_train_cfg(tiny_data, tmp_path / "r", steps=3))
+    last = tmp_path / "r" / "last.pt"
+    broken = tmp_path / "broken.pt"
+    broken.write_bytes(last.read_bytes()[:1000])
+    with pytest.raises(CheckpointError, match="cannot be read"):
+        load_policy(broken)
+    ckpt = load_checkpoint(last)
+    ckpt["format"] = 99
+    torch.save(ckpt, tmp_path / "future.pt")
+    with pytest.raises(CheckpointError, match="format 99"):
+        load_policy(tmp_path / "future.pt")
+    ckpt["format"] = 1
+    ckpt["config"]["hidden_dim"] = 48
+    torch.save(ckpt, tmp_path / "mismatch.pt")
+    with pytest.raises(CheckpointError, match="weights do not match"):
+        load_policy(tmp_path / "mismatch.pt")
+    ckpt["config"]["warp_drive"] = True
+    torch.save(ckpt, tmp_path / "unknown.pt")
+    with pytest.raises(CheckpointError, match="warp_drive"):
+        load_policy(tmp_path / "unknown.pt")
+    with pytest.raises(CheckpointError, match="another policy config"):
+        other = dict(TINY, chunk_size=6, n_action_steps=6)
+        train(_train_cfg(tiny_data, tmp_path / "r", steps=4, resume=True, overrides=other))
+
+
+def test_fe_ema_alpha_is_logged(tiny_data, tmp_path):
+    train(_train_cfg(tiny_data, tmp_path / "f", preset="fewt", steps=2))
+    with open(tmp_path / "f" / "metrics.csv") as f:
+        header = next(csv.reader(f))
+    assert "alpha/model.backbone.layer4.feema" in header
+
+
+def test_save_checkpoint_is_atomic(tmp_path):
+    from fewt_policy import FEWTPolicy
+
+    p = FEWTPolicy(tiny_config())
+    save_checkpoint(tmp_path / "c.pt", p, step=0)
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["c.pt"]  # no temporary file left behind
+
+
+@pytest.mark.slow
+def test_ddp_on_cpu_with_gloo(tiny_data, tmp_path):
+    out = tmp_path / "ddp"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
+           "-m", "fewt_policy.cli", "train", "--preset", "act", "--data", str(tiny_data), "--steps", "3",
+           "--out", str(out), "--batch-size", "2", "--device", "cpu", "--save-every", "3",
+           "--val-every", "3", "--log-every", "1"]
+    for k, v in TINY.items():
+        cmd += ["--set", f"{k}={list(v) if isinstance(v, tuple) else v}".replace("'", '"')]
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert [s for s, _ in _losses(out)] == [1, 2, 3]
+    assert load_checkpoint(out / "last.pt")["step"] == 3
