@@ -1,0 +1,50 @@
+"""Constants of the ALOHA bimanual ViperX rig (values from ACT / gym-aloha)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+DT = 0.02  # control period: 50 Hz
+PHYSICS_TIMESTEP = 0.002  # MuJoCo's default, so 10 substeps per control step
+N_SUBSTEPS = round(DT / PHYSICS_TIMESTEP)
+
+CAMERAS = ("top", "angle", "left_wrist", "right_wrist")
+
+# qpos[:16] of the rig: per arm 6 joints + the two finger slides.
+START_ARM_POSE = np.array(
+    [0, -0.96, 1.16, 0, -0.3, 0, 0.02239, -0.02239, 0, -0.96, 1.16, 0, -0.3, 0, 0.02239, -0.02239]
+)
+
+# Finger slide limits of the puppet grippers (left finger; right finger = -left).
+PUPPET_GRIPPER_POSITION_OPEN = 0.05800
+PUPPET_GRIPPER_POSITION_CLOSE = 0.01844
+
+# End-effector (mocap) start poses used by ACT's scripted data generation.
+EE_START_LEFT = np.array([-0.31718881 + 0.1, 0.5, 0.29525084, 1.0, 0.0, 0.0, 0.0])
+EE_START_RIGHT = np.array([0.31718881 - 0.1, 0.49999888, 0.29525084, 1.0, 0.0, 0.0, 0.0])
+
+LEFT_FINGER = "vx300s_left/10_left_gripper_finger"
+RIGHT_FINGER = "vx300s_right/10_right_gripper_finger"
+TABLE = "table"
+
+JOINT_NAMES = (
+    "left_waist", "left_shoulder", "left_elbow", "left_forearm_roll", "left_wrist_angle", "left_wrist_rotate",
+    "left_gripper",
+    "right_waist", "right_shoulder", "right_elbow", "right_forearm_roll", "right_wrist_angle", "right_wrist_rotate",
+    "right_gripper",
+)
+
+
+def normalize_gripper_position(x):
+    """Finger slide position (m) -> 0 (closed) ... 1 (open)."""
+    return (x - PUPPET_GRIPPER_POSITION_CLOSE) / (PUPPET_GRIPPER_POSITION_OPEN - PUPPET_GRIPPER_POSITION_CLOSE)
+
+
+def unnormalize_gripper_position(x):
+    """0 (closed) ... 1 (open) -> finger slide position (m)."""
+    return x * (PUPPET_GRIPPER_POSITION_OPEN - PUPPET_GRIPPER_POSITION_CLOSE) + PUPPET_GRIPPER_POSITION_CLOSE
+
+
+def normalize_gripper_velocity(x):
+    """Finger slide velocity (m/s) -> normalised units per second."""
+    return x / (PUPPET_GRIPPER_POSITION_OPEN - PUPPET_GRIPPER_POSITION_CLOSE)

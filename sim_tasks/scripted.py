@@ -1,0 +1,103 @@
+"""Scripted demonstrations, ACT's procedure on MuJoCo 3.x.
+
+1. Roll out the task's end-effector waypoints in the mocap environment (no rendering).
+2. Take the joint trajectory it produced, with the gripper entries replaced by the normalised
+   gripper commands, as joint-space actions (``action[t]`` is the state observed at step t).
+3. Replay those actions in the joint-position environment from the same object state, recording
+   the observations the policy will see. Only the replay is recorded.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from .core import BimanualEEEnv, BimanualEnv, Task, interpolate
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["EEPlan", "Episode", "plan_episode", "replay_episode", "scripted_episode"]
+
+
+@dataclass
+class EEPlan:
+    """Result of the end-effector rollout."""
+
+    seed: int
+    env_state: np.ndarray  # (n,) initial object state
+    joint_actions: np.ndarray  # (T, 14)
+    max_stage: int
+
+
+@dataclass
+class Episode:
+    """A replayed episode in ACT's layout (T steps)."""
+
+    task: str
+    seed: int
+    qpos: np.ndarray  # (T, 14)
+    qvel: np.ndarray  # (T, 14)
+    action: np.ndarray  # (T, 14)
+    env_state: np.ndarray  # (T, n)
+    reward: np.ndarray  # (T,)
+    images: dict[str, np.ndarray]  # cam -> (T, H, W, 3) uint8
+    max_stage: int
+    success: bool
+
+
+def plan_episode(task: Task, seed: int) -> EEPlan:
+    """Step 1 and 2: the end-effector rollout and the joint actions it gives."""
+    env = BimanualEEEnv(task, cameras=(), terminate_on_success=False)
+    try:
+        obs, info = env.reset(seed=seed)
+        env_state, ee_left, ee_right = info["env_state"], obs["mocap_left"], obs["mocap_right"]
+        left, right = task.waypoints(env_state, ee_left, ee_right)
+        joint = []
+        for t in range(task.episode_len):
+            if t in task.replan_at:
+                left, right = task.waypoints(env_state, ee_left, ee_right, t, info["env_state"])
+            q = obs["qpos"].copy()
+            q[6], q[13] = obs["gripper_ctrl"]
+            joint.append(q)
+            obs, _, _, _, info = env.step(np.concatenate([interpolate(left, t), interpolate(right, t)]))
+        return EEPlan(seed, env_state, np.asarray(joint), info["stage"])
+    finally:
+        env.close()
+
+
+def replay_episode(task: Task, plan: EEPlan, cameras=("top",), image_size=(480, 640)) -> Episode:
+    """Step 3: replay the joint actions and record what the joint-position environment shows."""
+    env = BimanualEnv(task, cameras=cameras, image_size=image_size, terminate_on_success=False)
+    try:
+        obs, info = env.reset(options={"env_state": plan.env_state})
+        rec: dict[str, list] = {"qpos": [], "qvel": [], "env_state": [], "reward": []}
+        images: dict[str, list] = {c: [] for c in cameras}
+        for action in plan.joint_actions:
+            rec["qpos"].append(obs["qpos"])
+            rec["qvel"].append(obs["qvel"])
+            rec["env_state"].append(info["env_state"])
+            for c in cameras:
+                images[c].append(obs["images"][c])
+            obs, reward, _, _, info = env.step(action)
+            rec["reward"].append(reward)
+        return Episode(
+            task=task.name,
+            seed=plan.seed,
+            qpos=np.asarray(rec["qpos"]),
+            qvel=np.asarray(rec["qvel"]),
+            action=plan.joint_actions.copy(),
+            env_state=np.asarray(rec["env_state"]),
+            reward=np.asarray(rec["reward"]),
+            images={c: np.asarray(v, dtype=np.uint8).reshape(-1, *image_size, 3) for c, v in images.items()},
+            max_stage=info["stage"],
+            success=bool(info["is_success"]),
+        )
+    finally:
+        env.close()
+
+
+def scripted_episode(task: Task, seed: int, cameras=("top",), image_size=(480, 640)) -> Episode:
+    """The whole procedure for one seed."""
+    return replay_episode(task, plan_episode(task, seed), cameras, image_size)
