@@ -3,6 +3,8 @@
 Subcommands:
     blocks  Parameters, FLOPs and CPU latency of each freqattn block inside a timm ResNet18.
     train   Train a preset on a directory of ACT-layout HDF5 episodes.
+    record  Record scripted demonstrations of a sim task to ACT-layout HDF5.
+    video   Write an mp4 or gif of a recorded episode.
 """
 
 from __future__ import annotations
@@ -73,6 +75,27 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_record(args: argparse.Namespace) -> int:
+    from sim_tasks.recording import RecordConfig, record, write_video
+
+    cfg = RecordConfig(task=args.task, episodes=args.episodes, out=args.out, cameras=tuple(args.cameras),
+                       image_size=args.size, workers=args.workers,
+                       compression=None if args.compression == "none" else args.compression, seed=args.seed)
+    summary = record(cfg)
+    print(summary.format())
+    if args.video:
+        path = write_video(f"{args.out}/episode_0.hdf5", f"{args.out}/episode_0.mp4")
+        print(f"video: {path}")
+    return 0
+
+
+def _cmd_video(args: argparse.Namespace) -> int:
+    from sim_tasks.recording import write_video
+
+    print(write_video(args.episode, args.out, camera=args.camera, stride=args.stride))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``fewt``."""
     parser = argparse.ArgumentParser(prog="fewt", description="FEWT / freqattn command line")
@@ -107,6 +130,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", type=parse_override, action="append", metavar="KEY=VALUE",
                    help="override a policy config field (JSON value), repeatable")
     p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("record", help="record scripted demonstrations of a sim task")
+    p.add_argument("--task", required=True)
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--out", required=True)
+    p.add_argument("--cameras", nargs="+", default=["top"])
+    p.add_argument("--size", type=parse_size, default=(480, 640), help="HxW (default 480x640)")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--compression", choices=["gzip", "lzf", "none"], default="none")
+    p.add_argument("--seed", type=int, default=0, help="first seed to try")
+    p.add_argument("--video", action="store_true", help="also write OUT/episode_0.mp4")
+    p.set_defaults(func=_cmd_record)
+
+    p = sub.add_parser("video", help="write an mp4 or gif of a recorded episode")
+    p.add_argument("episode", help="path of an episode_*.hdf5")
+    p.add_argument("out", help="output .mp4 or .gif")
+    p.add_argument("--camera", default=None)
+    p.add_argument("--stride", type=int, default=1, help="keep every n-th frame")
+    p.set_defaults(func=_cmd_video)
     return parser
 
 

@@ -22,15 +22,14 @@ from __future__ import annotations
 
 import logging
 import os
-import re
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch.utils.data import Dataset, Sampler
+
+from sim_tasks.episode_io import DatasetError, EpisodeInfo, list_episodes, read_episode_info
 
 from .configuration_fewt import FEWTConfig
 from .constants import ACTIONS, IMAGES, IMU, IS_PAD, QPOS, STD_CLIP
@@ -47,95 +46,6 @@ __all__ = [
     "split_episodes",
     "DatasetError",
 ]
-
-_EPISODE_RE = re.compile(r"episode_(\d+)\.hdf5$")
-
-
-class DatasetError(ValueError):
-    """A dataset file is missing, truncated or does not match the configuration."""
-
-
-@dataclass(frozen=True)
-class EpisodeInfo:
-    """What a file holds, read from its metadata only."""
-
-    path: str
-    length: int
-    state_dim: int
-    action_dim: int
-    cameras: tuple[str, ...]
-    image_shape: tuple[int, ...]
-    sim: bool
-    compressed: bool
-    has_imu: bool
-
-
-def list_episodes(data_dir: str | os.PathLike) -> list[str]:
-    """The ``episode_{i}.hdf5`` files of a directory, sorted by index."""
-    data_dir = Path(data_dir)
-    if not data_dir.is_dir():
-        raise DatasetError(f"dataset directory {str(data_dir)!r} does not exist")
-    files = [(int(m.group(1)), p) for p in data_dir.iterdir() if (m := _EPISODE_RE.search(p.name))]
-    if not files:
-        raise DatasetError(f"no episode_<i>.hdf5 files in {str(data_dir)!r}")
-    return [str(p) for _, p in sorted(files)]
-
-
-def _require(f, path: str, key: str):
-    if key not in f:
-        raise DatasetError(f"{path}: missing key {key!r}")
-    return f[key]
-
-
-def read_episode_info(path: str) -> EpisodeInfo:
-    """Validate one episode file and describe it; errors name the file and the key."""
-    import h5py
-
-    try:
-        f = h5py.File(path, "r")
-    except OSError as err:
-        raise DatasetError(f"{path}: cannot be opened as HDF5 (truncated or corrupt?): {err}") from err
-    with f:
-        qpos = _require(f, path, "/observations/qpos")
-        action = _require(f, path, "/action")
-        images = _require(f, path, "/observations/images")
-        cameras = tuple(images.keys())
-        if not cameras:
-            raise DatasetError(f"{path}: '/observations/images' holds no cameras")
-        length = qpos.shape[0]
-        if qpos.ndim != 2 or action.ndim != 2:
-            raise DatasetError(
-                f"{path}: '/observations/qpos' and '/action' must be (T, dim); got {qpos.shape} and {action.shape}"
-            )
-        if action.shape[0] != length:
-            raise DatasetError(f"{path}: '/action' has {action.shape[0]} steps but '/observations/qpos' has {length}")
-        if length == 0:
-            raise DatasetError(f"{path}: the episode is empty")
-        compressed = bool(f.attrs.get("compress", False))
-        for cam in cameras:
-            n = images[cam].shape[0]
-            if n != length:
-                raise DatasetError(f"{path}: '/observations/images/{cam}' has {n} steps; qpos has {length}")
-        if compressed:
-            clen = _require(f, path, "/compress_len")
-            if clen.shape != (len(cameras), length):
-                raise DatasetError(f"{path}: '/compress_len' has shape {clen.shape}; expected {(len(cameras), length)}")
-        has_imu = "/observations/imu" in f
-        if has_imu and f["/observations/imu"].shape[0] != length:
-            n = f["/observations/imu"].shape[0]
-            raise DatasetError(f"{path}: '/observations/imu' has {n} steps; expected {length}")
-        return EpisodeInfo(
-            path=path,
-            length=length,
-            state_dim=qpos.shape[1],
-            action_dim=action.shape[1],
-            cameras=cameras,
-            image_shape=tuple(images[cameras[0]].shape[1:]),
-            sim=bool(f.attrs.get("sim", True)),
-            compressed=compressed,
-            has_imu=has_imu,
-        )
-
 
 def check_compatible(info: EpisodeInfo, config: FEWTConfig) -> None:
     """Raise a DatasetError when an episode cannot feed a policy with ``config``."""
@@ -178,7 +88,9 @@ def compute_norm_stats(files: Sequence[str], use_imu: bool = False) -> dict[str,
     for path in files:
         with h5py.File(path, "r") as f:
             for k, key in keys.items():
-                data[k].append(np.asarray(_require(f, path, key)[()], dtype=np.float64))
+                if key not in f:
+                    raise DatasetError(f"{path}: missing key {key!r}")
+                data[k].append(np.asarray(f[key][()], dtype=np.float64))
     stats = {}
     for k, chunks in data.items():
         allv = np.concatenate(chunks, axis=0)

@@ -11,6 +11,7 @@ new state, which is what the reward reads.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
@@ -112,7 +113,7 @@ class Task(ABC):
             self.add_objects(spec)
         return spec
 
-    def add_objects(self, spec: mujoco.MjSpec) -> None:
+    def add_objects(self, spec: mujoco.MjSpec) -> None:  # noqa: B027 - optional hook
         """Add this task's bodies to the scene (tasks with their own objects override this)."""
 
     # -- state ---------------------------------------------------------------------------------
@@ -159,13 +160,14 @@ class Task(ABC):
         ee_left: np.ndarray,
         ee_right: np.ndarray,
         t: int = 0,
-        current_state: np.ndarray | None = None,
+        current: dict[str, np.ndarray] | None = None,
     ) -> tuple[list[Waypoint], list[Waypoint]]:
         """Scripted end-effector trajectories (left, right).
 
         ``env_state``, ``ee_left`` and ``ee_right`` (7: xyz, quat) are always the episode's initial
         ones. The policy is planned at ``t = 0`` and re-planned at every step of :attr:`replan_at`
-        with the objects' ``current_state``; only waypoints from ``t`` on are used then.
+        with ``current`` = ``{"env_state", "mocap_left", "mocap_right"}`` (the objects' state and
+        the end-effector targets now); only waypoints from ``t`` on are used then.
         """
 
 
@@ -389,10 +391,8 @@ class BimanualEnv(gym.Env):
             self._renderer = None
 
     def __del__(self) -> None:  # pragma: no cover - best effort; close() is the real API
-        try:
+        with contextlib.suppress(Exception):
             self.close()
-        except Exception:  # noqa: BLE001
-            pass
 
 
 class BimanualEEEnv(BimanualEnv):

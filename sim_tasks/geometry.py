@@ -28,3 +28,14 @@ def quat_axis_angle(axis, degrees: float) -> np.ndarray:
 def yaw_quat(degrees: float) -> np.ndarray:
     """Rotation about the world z axis."""
     return quat_axis_angle([0.0, 0.0, 1.0], degrees)
+
+
+def quat_conj(q) -> np.ndarray:
+    """Conjugate (the inverse of a unit quaternion)."""
+    return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
+def quat_rotate(q, v) -> np.ndarray:
+    """Rotate vector ``v`` by unit quaternion ``q``."""
+    qv = np.concatenate([[0.0], np.asarray(v, dtype=np.float64)])
+    return quat_mul(quat_mul(q, qv), quat_conj(q))[1:]

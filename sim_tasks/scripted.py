@@ -57,7 +57,9 @@ def plan_episode(task: Task, seed: int) -> EEPlan:
         joint = []
         for t in range(task.episode_len):
             if t in task.replan_at:
-                left, right = task.waypoints(env_state, ee_left, ee_right, t, info["env_state"])
+                current = {"env_state": info["env_state"], "mocap_left": obs["mocap_left"],
+                           "mocap_right": obs["mocap_right"]}
+                left, right = task.waypoints(env_state, ee_left, ee_right, t, current)
             q = obs["qpos"].copy()
             q[6], q[13] = obs["gripper_ctrl"]
             joint.append(q)

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..constants import LEFT_FINGER, RIGHT_FINGER, TABLE
 from ..core import Task, Waypoint
-from ..geometry import quat_axis_angle, quat_mul
+from ..geometry import quat_axis_angle, quat_conj, quat_mul, quat_rotate
 
 __all__ = ["TransferCube", "Insertion"]
 
@@ -59,7 +59,7 @@ class TransferCube(Task):
 
     replan_at = (250,)
 
-    def waypoints(self, env_state, ee_left, ee_right, t=0, current_state=None):
+    def waypoints(self, env_state, ee_left, ee_right, t=0, current=None):
         box = env_state[:3]
         pick = quat_mul(ee_right[3:], quat_axis_angle([0, 1, 0], -60))
         meet_left = quat_axis_angle([1, 0, 0], 90)
@@ -86,7 +86,7 @@ class TransferCube(Task):
         if t < 250:
             return left, right
         # Re-planned at step 250, with the cube held at the meeting point: grasp it where it is.
-        grasp = current_state[:3] + [0.01, 0, 0]
+        grasp = current["env_state"][:3] + [0.01, 0, 0]
         left += [
             _wp(275, grasp + [-0.1, 0, 0], meet_left, 1),  # line up beside the cube
             _wp(300, grasp, meet_left, 1),  # slide the open fingers around it
@@ -113,6 +113,7 @@ class Insertion(Task):
     object_joints = ("red_peg_joint", "blue_socket_joint")
     keep_scene_objects = True
     _SOCKET = ("socket-1", "socket-2", "socket-3", "socket-4")
+    replan_at = (285, 330)
 
     def sample_env_state(self, rng):
         peg = _uniform_pose(rng, (0.1, 0.2), (0.4, 0.6))
@@ -134,7 +135,7 @@ class Insertion(Task):
             return 2 if not peg_table and not socket_table else 1
         return 0
 
-    def waypoints(self, env_state, ee_left, ee_right, t=0, current_state=None):
+    def waypoints(self, env_state, ee_left, ee_right, t=0, current=None):
         peg, socket = env_state[:3], env_state[7:10]
         pick_right = quat_mul(ee_right[3:], quat_axis_angle([0, 1, 0], -60))
         pick_left = quat_mul(ee_left[3:], quat_axis_angle([0, 1, 0], 60))
@@ -146,8 +147,6 @@ class Insertion(Task):
             _wp(170, socket + [0, 0, -0.03], pick_left, 1),  # down
             _wp(220, socket + [0, 0, -0.03], pick_left, 0),  # close
             _wp(285, meet + [-0.1, 0, 0], pick_left, 0),  # towards the meeting point
-            _wp(340, meet + [-0.05, 0, 0], pick_left, 0),  # insert
-            _wp(400, meet + [-0.05, 0, 0], pick_left, 0),
         ]
         right = [
             _wp(0, ee_right[:3], ee_right[3:], 0),
@@ -155,7 +154,29 @@ class Insertion(Task):
             _wp(170, peg + [0, 0, -0.03], pick_right, 1),
             _wp(220, peg + [0, 0, -0.03], pick_right, 0),
             _wp(285, meet + [0.1, 0, lift_right], pick_right, 0),
-            _wp(340, meet + [0.05, 0, lift_right], pick_right, 0),
-            _wp(400, meet + [0.05, 0, lift_right], pick_right, 0),
         ]
+        if t < 285:
+            return left, right
+        # Re-planned with both objects in the air (at 285, and again once lined up, since the peg
+        # keeps turning in its grasp): turn each gripper so that its object lies level along x,
+        # line the peg up with the socket's axis from where each really sits in its gripper, then
+        # push it in.
+        state = current["env_state"]
+        peg_now, peg_quat = state[:3], state[3:7]
+        socket_now, socket_quat = state[7:10], state[10:14]
+        mocap_left, mocap_right = current["mocap_left"], current["mocap_right"]
+        level_left = quat_mul(quat_conj(socket_quat), mocap_left[3:])
+        level_right = quat_mul(quat_conj(peg_quat), mocap_right[3:])
+        socket_offset = quat_rotate(quat_conj(socket_quat), socket_now - mocap_left[:3])
+        peg_offset = quat_rotate(quat_conj(peg_quat), peg_now - mocap_right[:3])
+        socket_mocap = meet + [-0.05, 0, 0]
+        socket_target = socket_mocap + socket_offset
+        lined_up = socket_target + [0.14, 0, 0] - peg_offset
+        inserted = socket_target + [0.075, 0, 0] - peg_offset
+        left += [_wp(320, socket_mocap, level_left, 0), _wp(400, socket_mocap, level_left, 0)]
+        if t < 330:
+            right += [_wp(320, lined_up, level_right, 0), _wp(400, lined_up, level_right, 0)]
+        else:
+            right += [_wp(330, lined_up, level_right, 0), _wp(370, inserted, level_right, 0),
+                      _wp(400, inserted, level_right, 0)]
         return left, right

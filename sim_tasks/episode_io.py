@@ -1,0 +1,207 @@
+"""Episodes on disk in ACT's HDF5 layout: atomic writing and validated reading.
+
+Layout of ``episode_{i}.hdf5`` (ACT's ``record_sim_episodes.py``, plus our additions):
+
+- ``/observations/qpos`` ``(T, 14)``, ``/observations/qvel`` ``(T, 14)``, ``/action`` ``(T, A)``;
+- ``/observations/images/<cam>`` ``(T, H, W, 3)`` uint8, one chunk per frame;
+- ``/observations/imu`` ``(T, 6)`` when the task has a mobile base;
+- ``/observations/env_state`` ``(T, n)``: the task objects' free-joint qpos (TransferCube: the box
+  (7); Insertion: the peg (7) then the socket (7), exactly ACT's env state), so an episode can be
+  replayed;
+- ``/reward`` ``(T,)``: the instantaneous stage after each action;
+- attributes ``sim=True``, ``task``, ``seed``, ``version``, ``max_stage``.
+
+Only h5py and numpy are needed here, so the policy's data loader can use this module without
+MuJoCo.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "DatasetError",
+    "EpisodeInfo",
+    "list_episodes",
+    "read_episode_info",
+    "read_episode",
+    "write_episode",
+    "episode_path",
+]
+
+_EPISODE_RE = re.compile(r"episode_(\d+)\.hdf5$")
+
+
+class DatasetError(ValueError):
+    """An episode file is missing, truncated or inconsistent; the message names file and key."""
+
+
+@dataclass(frozen=True)
+class EpisodeInfo:
+    """What a file holds, read from its metadata only."""
+
+    path: str
+    length: int
+    state_dim: int
+    action_dim: int
+    cameras: tuple[str, ...]
+    image_shape: tuple[int, ...]
+    sim: bool
+    compressed: bool
+    has_imu: bool
+
+
+def episode_path(out_dir: str | os.PathLike, index: int) -> Path:
+    """``out_dir/episode_{index}.hdf5``."""
+    return Path(out_dir) / f"episode_{index}.hdf5"
+
+
+def list_episodes(data_dir: str | os.PathLike) -> list[str]:
+    """The ``episode_{i}.hdf5`` files of a directory, sorted by index."""
+    data_dir = Path(data_dir)
+    if not data_dir.is_dir():
+        raise DatasetError(f"dataset directory {str(data_dir)!r} does not exist")
+    files = [(int(m.group(1)), p) for p in data_dir.iterdir() if (m := _EPISODE_RE.search(p.name))]
+    if not files:
+        raise DatasetError(f"no episode_<i>.hdf5 files in {str(data_dir)!r}")
+    return [str(p) for _, p in sorted(files)]
+
+
+def _require(f, path: str, key: str):
+    if key not in f:
+        raise DatasetError(f"{path}: missing key {key!r}")
+    return f[key]
+
+
+def _open(path: str):
+    import h5py
+
+    try:
+        return h5py.File(path, "r")
+    except (OSError, ValueError) as err:
+        raise DatasetError(f"{path}: cannot be opened as HDF5 (truncated or corrupt?): {err}") from err
+
+
+def read_episode_info(path: str | os.PathLike) -> EpisodeInfo:
+    """Validate one episode file's structure and describe it (no bulk data is read).
+
+    Works for our files and for ACT / ALOHA / act++ files (``compress`` with ``/compress_len``).
+    """
+    path = str(path)
+    with _open(path) as f:
+        qpos = _require(f, path, "/observations/qpos")
+        action = _require(f, path, "/action")
+        images = _require(f, path, "/observations/images")
+        cameras = tuple(images.keys())
+        if not cameras:
+            raise DatasetError(f"{path}: '/observations/images' holds no cameras")
+        if qpos.ndim != 2 or action.ndim != 2:
+            raise DatasetError(
+                f"{path}: '/observations/qpos' and '/action' must be (T, dim); got {qpos.shape} and {action.shape}"
+            )
+        length = qpos.shape[0]
+        if length == 0:
+            raise DatasetError(f"{path}: the episode is empty")
+        lengths = {"/action": action.shape[0]}
+        lengths.update({f"/observations/images/{c}": images[c].shape[0] for c in cameras})
+        for key in ("/observations/qvel", "/observations/imu", "/observations/env_state", "/reward"):
+            if key in f:
+                lengths[key] = f[key].shape[0]
+        for key, n in lengths.items():
+            if n != length:
+                raise DatasetError(f"{path}: {key!r} has {n} steps but '/observations/qpos' has {length}")
+        compressed = bool(f.attrs.get("compress", False))
+        if compressed:
+            clen = _require(f, path, "/compress_len")
+            if clen.shape != (len(cameras), length):
+                raise DatasetError(f"{path}: '/compress_len' has shape {clen.shape}; expected {(len(cameras), length)}")
+        else:
+            for c in cameras:
+                shape = images[c].shape
+                if len(shape) != 4 or shape[-1] != 3:
+                    raise DatasetError(f"{path}: '/observations/images/{c}' has shape {shape}; expected (T, H, W, 3)")
+        return EpisodeInfo(
+            path=path,
+            length=length,
+            state_dim=qpos.shape[1],
+            action_dim=action.shape[1],
+            cameras=cameras,
+            image_shape=tuple(images[cameras[0]].shape[1:]),
+            sim=bool(f.attrs.get("sim", True)),
+            compressed=compressed,
+            has_imu="/observations/imu" in f,
+        )
+
+
+def read_episode(path: str | os.PathLike) -> dict[str, Any]:
+    """Read and validate a whole episode into numpy arrays.
+
+    Returns:
+        ``{"qpos", "qvel", "action", "images": {cam: (T, H, W, 3)}, "env_state"?, "reward"?,
+        "imu"?, "attrs": {...}}``.
+    """
+    info = read_episode_info(path)
+    path = info.path
+    with _open(path) as f:
+        try:
+            out: dict[str, Any] = {
+                "qpos": f["/observations/qpos"][()],
+                "action": f["/action"][()],
+                "images": {c: f[f"/observations/images/{c}"][()] for c in info.cameras},
+                "attrs": dict(f.attrs),
+            }
+            for key, name in (("/observations/qvel", "qvel"), ("/observations/env_state", "env_state"),
+                              ("/reward", "reward"), ("/observations/imu", "imu")):
+                if key in f:
+                    out[name] = f[key][()]
+        except (OSError, KeyError) as err:
+            raise DatasetError(f"{path}: data cannot be read (truncated?): {err}") from err
+    return out
+
+
+def write_episode(path: str | os.PathLike, data: Mapping[str, Any], attrs: Mapping[str, Any],
+                  compression: str | None = None) -> None:
+    """Write an episode atomically (temporary file, then rename): no half-written file survives.
+
+    Args:
+        path: Destination ``.../episode_{i}.hdf5``.
+        data: ``qpos``, ``qvel``, ``action``, ``images`` ({cam: (T, H, W, 3) uint8}), and optionally
+            ``env_state``, ``reward``, ``imu``.
+        attrs: File attributes (``sim`` is set to True unless given).
+        compression: ``"gzip"``, ``"lzf"`` or ``None`` for the image datasets.
+    """
+    import h5py
+
+    if compression not in (None, "gzip", "lzf"):
+        raise ValueError(f"compression must be 'gzip', 'lzf' or None; got {compression!r}")
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with h5py.File(tmp, "w", rdcc_nbytes=2 * 1024**2) as f:
+            f.attrs["sim"] = True
+            for k, v in attrs.items():
+                f.attrs[k] = v
+            obs = f.create_group("observations")
+            obs.create_dataset("qpos", data=np.asarray(data["qpos"], dtype=np.float32))
+            obs.create_dataset("qvel", data=np.asarray(data["qvel"], dtype=np.float32))
+            f.create_dataset("action", data=np.asarray(data["action"], dtype=np.float32))
+            for key in ("env_state", "imu"):
+                if data.get(key) is not None:
+                    obs.create_dataset(key, data=np.asarray(data[key], dtype=np.float32))
+            if data.get("reward") is not None:
+                f.create_dataset("reward", data=np.asarray(data["reward"], dtype=np.float32))
+            img = obs.create_group("images")
+            for cam, frames in data["images"].items():
+                frames = np.asarray(frames, dtype=np.uint8)
+                img.create_dataset(cam, data=frames, chunks=(1, *frames.shape[1:]), compression=compression)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()

@@ -1,0 +1,244 @@
+"""Recording scripted demonstrations: ``fewt record --task transfer_cube --episodes 50 --out DIR``.
+
+Seeds are tried in order from ``--seed``; a seed whose scripted rollout fails is logged and skipped,
+so ``--episodes N`` yields N successful episodes, episode ``i`` holding the ``i``-th successful
+seed. Workers write each episode to a temporary file that is renamed into place, so an interrupted
+run leaves no half-written episode, and a rerun keeps the valid episodes already there and adds
+the missing ones. The same seed always gives the identical episode.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections import deque
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .episode_io import DatasetError, episode_path, read_episode, read_episode_info, write_episode
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["RecordConfig", "RecordSummary", "record", "write_video"]
+
+
+@dataclass
+class RecordConfig:
+    """A recording run.
+
+    Args:
+        task: Task name (``transfer_cube``, ``insertion``, ...).
+        episodes: Number of successful episodes wanted.
+        out: Output directory.
+        cameras: Cameras to record.
+        image_size: ``(H, W)``.
+        workers: Worker processes (1: in this process).
+        compression: ``"gzip"``, ``"lzf"`` or ``None`` for the images.
+        seed: First seed to try.
+        max_tries: Give up after this many seeds per wanted episode (guards against a broken task).
+        progress: Show a tqdm progress bar.
+    """
+
+    task: str
+    episodes: int
+    out: str
+    cameras: tuple[str, ...] = ("top",)
+    image_size: tuple[int, int] = (480, 640)
+    workers: int = 1
+    compression: str | None = None
+    seed: int = 0
+    max_tries: int = 4
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        from .tasks import TASKS
+
+        if self.task not in TASKS:
+            raise ValueError(f"unknown task {self.task!r}; choose from {sorted(TASKS)}")
+        if not isinstance(self.episodes, int) or self.episodes <= 0:
+            raise ValueError(f"episodes must be a positive int; got {self.episodes!r}")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1; got {self.workers!r}")
+        if self.compression not in (None, "gzip", "lzf"):
+            raise ValueError(f"compression must be gzip, lzf or None; got {self.compression!r}")
+        self.cameras = tuple(self.cameras)
+        self.image_size = tuple(self.image_size)
+
+
+@dataclass
+class RecordSummary:
+    """What a recording run produced."""
+
+    task: str
+    episodes: int
+    episode_len: int
+    tried: int
+    succeeded: int
+    failed_seeds: list[int] = field(default_factory=list)
+    kept: int = 0
+    size_bytes: int = 0
+    seconds: float = 0.0
+
+    @property
+    def success_rate(self) -> float:
+        """Scripted success rate over the seeds tried in this run."""
+        return self.succeeded / self.tried if self.tried else float("nan")
+
+    def format(self) -> str:
+        rate = f"{100 * self.success_rate:.1f}%" if self.tried else "n/a (nothing new to record)"
+        return (
+            f"task {self.task}: {self.episodes} episodes of {self.episode_len} steps "
+            f"({self.kept} kept from before); scripted success {rate} "
+            f"({self.succeeded}/{self.tried} seeds this run, failed: {self.failed_seeds or 'none'}); "
+            f"total size {self.size_bytes / 1e9:.2f} GB; {self.seconds:.0f} s"
+        )
+
+
+def _version() -> str:
+    from . import __version__
+
+    return __version__
+
+
+def _record_seed(task_name: str, seed: int, out: str, cameras, image_size, compression) -> tuple[int, bool, int, str]:
+    """Worker: script and replay one seed; write it to a staging file when it succeeds."""
+    from .scripted import scripted_episode
+    from .tasks import make_task
+
+    task = make_task(task_name)
+    ep = scripted_episode(task, seed, cameras=cameras, image_size=image_size)
+    if not ep.success:
+        return seed, False, ep.max_stage, ""
+    staging = Path(out) / f".seed_{seed}.hdf5"
+    data = {"qpos": ep.qpos, "qvel": ep.qvel, "action": ep.action, "images": ep.images,
+            "env_state": ep.env_state, "reward": ep.reward}
+    attrs = {"task": task_name, "seed": seed, "version": _version(), "max_stage": ep.max_stage,
+             "cameras": ",".join(cameras)}
+    write_episode(staging, data, attrs, compression)
+    return seed, True, ep.max_stage, str(staging)
+
+
+def _existing(cfg: RecordConfig) -> dict[int, int]:
+    """Valid episodes already in ``out``: index -> seed. Invalid files are removed."""
+    import h5py
+
+    kept = {}
+    for i in range(cfg.episodes):
+        path = episode_path(cfg.out, i)
+        if not path.exists():
+            continue
+        try:
+            info = read_episode_info(path)
+            with h5py.File(path, "r") as f:
+                task, seed = f.attrs.get("task"), int(f.attrs.get("seed", -1))
+            ok = task == cfg.task and set(cfg.cameras) <= set(info.cameras)
+        except (DatasetError, OSError, ValueError) as err:
+            logger.warning("removing invalid %s: %s", path, err)
+            ok = False
+        if ok:
+            kept[i] = seed
+        else:
+            path.unlink()
+    return kept
+
+
+def record(cfg: RecordConfig) -> RecordSummary:
+    """Record (or complete) a dataset; returns the summary."""
+    from tqdm import tqdm
+
+    from .tasks import make_task
+
+    t0 = time.perf_counter()
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in out.glob(".seed_*.hdf5*"):  # staging files of an interrupted run
+        stale.unlink()
+    task = make_task(cfg.task)
+    kept = _existing(cfg)
+    missing = [i for i in range(cfg.episodes) if i not in kept]
+    next_seed = max([cfg.seed - 1, *kept.values()]) + 1
+    summary = RecordSummary(cfg.task, cfg.episodes, task.episode_len, 0, 0, kept=len(kept))
+    budget = cfg.max_tries * max(len(missing), 1)
+    bar = tqdm(total=cfg.episodes, initial=len(kept), desc=f"record {cfg.task}", unit="ep", disable=not cfg.progress)
+    args = (str(out), cfg.cameras, cfg.image_size, cfg.compression)
+    seeds = iter(range(next_seed, next_seed + budget))
+    try:
+        if cfg.workers == 1:
+            for s in seeds:
+                if not missing:
+                    break
+                _collect(_record_seed(cfg.task, s, *args), missing, summary, bar, cfg)
+        else:
+            import multiprocessing as mp
+
+            # A sliding window of seeds in flight, consumed in seed order, so the result does not
+            # depend on the number of workers and no seed past the last one needed is scripted.
+            with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn")) as pool:
+                pending: deque = deque()
+
+                def submit() -> None:
+                    s = next(seeds, None)
+                    if s is not None:
+                        pending.append(pool.submit(_record_seed, cfg.task, s, *args))
+
+                for _ in range(2 * cfg.workers):
+                    submit()
+                while pending and missing:
+                    _collect(pending.popleft().result(), missing, summary, bar, cfg)
+                    if missing:
+                        submit()
+                for f in pending:
+                    f.cancel()
+    finally:
+        bar.close()
+        for stale in out.glob(".seed_*.hdf5*"):
+            stale.unlink()
+    if missing:
+        raise RuntimeError(
+            f"{cfg.task}: only {cfg.episodes - len(missing)} of {cfg.episodes} episodes after {summary.tried} seeds "
+            f"(scripted success {summary.success_rate:.0%}); failed seeds {summary.failed_seeds}"
+        )
+    summary.size_bytes = sum(episode_path(out, i).stat().st_size for i in range(cfg.episodes))
+    summary.seconds = time.perf_counter() - t0
+    logger.info(summary.format())
+    return summary
+
+
+def _collect(result: tuple[int, bool, int, str], missing: list[int], summary: RecordSummary, bar,
+             cfg: RecordConfig) -> None:
+    seed, ok, stage, staging = result
+    summary.tried += 1
+    if ok:
+        summary.succeeded += 1
+        os.replace(staging, episode_path(cfg.out, missing.pop(0)))
+        bar.update(1)
+    else:
+        summary.failed_seeds.append(seed)
+        logger.info("%s seed %d failed (reached stage %d); not recorded", cfg.task, seed, stage)
+
+
+def write_video(episode_file: str | os.PathLike, out: str | os.PathLike, camera: str | None = None,
+                fps: int = 50, stride: int = 1) -> Path:
+    """Write the frames of one recorded episode as an mp4 or gif (by ``out``'s suffix)."""
+    import imageio.v2 as imageio
+
+    data = read_episode(episode_file)
+    cams: Sequence[str] = list(data["images"])
+    camera = camera or cams[0]
+    if camera not in data["images"]:
+        raise DatasetError(f"{episode_file}: no camera {camera!r}; it has {list(cams)}")
+    frames = np.asarray(data["images"][camera][::stride])
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
+    if out.suffix.lower() == ".gif":
+        imageio.mimsave(tmp, list(frames), duration=1000 * stride / fps, loop=0)
+    else:
+        imageio.mimsave(tmp, list(frames), fps=fps / stride, macro_block_size=1)
+    os.replace(tmp, out)
+    return out

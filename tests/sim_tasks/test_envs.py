@@ -1,0 +1,123 @@
+"""Environments: registration, reset/step/render, stage logic on constructed states, determinism."""
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+
+import sim_tasks
+from sim_tasks.constants import LEFT_FINGER, RIGHT_FINGER, START_ARM_POSE
+from sim_tasks.core import BimanualEnv, aloha_assets_dir
+from sim_tasks.tasks import TASKS, make_task
+
+pytestmark = pytest.mark.mujoco
+
+
+def test_registry_matches_tasks():
+    for name, (task, length) in sim_tasks.ENVS.items():
+        assert make_task(task).episode_len == length
+        assert f"sim_tasks/{name}-v0" in gym.registry and f"sim_tasks/{name}EE-v0" in gym.registry
+    assert {t for t, _ in sim_tasks.ENVS.values()} == set(TASKS)
+
+
+def test_scene_comes_from_the_installed_gym_aloha():
+    import gym_aloha
+
+    assert str(aloha_assets_dir()).startswith(str(__import__("pathlib").Path(gym_aloha.__file__).parent))
+
+
+@pytest.mark.parametrize("name", sorted(sim_tasks.ENVS))
+def test_every_task_resets_steps_and_renders(name):
+    env = gym.make(f"sim_tasks/{name}-v0", cameras=("top", "left_wrist"), image_size=(60, 80))
+    obs, info = env.reset(seed=3)
+    assert obs["qpos"].shape == (14,) and obs["qvel"].shape == (14,)
+    assert set(obs["images"]) == {"top", "left_wrist"}
+    assert obs["images"]["top"].shape == (60, 80, 3) and obs["images"]["top"].dtype == np.uint8
+    assert obs["images"]["top"].std() > 0  # not blank
+    np.testing.assert_allclose(obs["qpos"][:6], START_ARM_POSE[:6])
+    obs, reward, terminated, truncated, info = env.step(obs["qpos"])
+    assert {"stage", "is_success", "env_state"} <= set(info) and reward == 0
+    assert env.spec.max_episode_steps == sim_tasks.ENVS[name][1]
+    env.close()
+
+
+def test_no_cameras_means_no_renderer():
+    env = BimanualEnv(make_task("transfer_cube"), cameras=())
+    obs, _ = env.reset(seed=0)
+    env.step(obs["qpos"])
+    assert obs["images"] == {} and env._renderer is None
+    env.close()
+
+
+def test_same_seed_same_state_and_env_state_option():
+    env = BimanualEnv(make_task("insertion"), cameras=())
+    _, a = env.reset(seed=11)
+    _, b = env.reset(seed=11)
+    _, c = env.reset(seed=12)
+    np.testing.assert_array_equal(a["env_state"], b["env_state"])
+    assert not np.allclose(a["env_state"], c["env_state"])
+    _, d = env.reset(options={"env_state": a["env_state"]})
+    np.testing.assert_array_equal(d["env_state"], a["env_state"])
+    env.close()
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_object_randomisation_ranges(seed):
+    rng = np.random.default_rng(seed)
+    box = make_task("transfer_cube").sample_env_state(rng)
+    assert 0.0 <= box[0] <= 0.2 and 0.4 <= box[1] <= 0.6 and box[2] == 0.05
+    peg_socket = make_task("insertion").sample_env_state(rng)
+    assert 0.1 <= peg_socket[0] <= 0.2 and -0.2 <= peg_socket[7] <= -0.1
+
+
+def _place(env, xyz):
+    env.reset(options={"env_state": np.array([*xyz, 1, 0, 0, 0])})
+
+
+def test_transfer_stage_logic_on_constructed_states():
+    env = BimanualEnv(make_task("transfer_cube"), cameras=())
+    _place(env, (0.1, 0.5, 0.02))
+    mujoco.mj_step1(env.model, env.data)
+    assert env.task.stage(env) == 0  # resting on the table, untouched
+    # Constructed contacts: override the contact list the stage logic reads.
+    cases = [
+        ({("red_box", RIGHT_FINGER), ("red_box", "table")}, 1),
+        ({("red_box", RIGHT_FINGER)}, 2),
+        ({("red_box", LEFT_FINGER), ("red_box", "table")}, 3),
+        ({("red_box", LEFT_FINGER)}, 4),
+        ({(RIGHT_FINGER, "red_box")}, 0),  # ACT and gym-aloha only count the (box, finger) order
+    ]
+    for pairs, expected in cases:
+        env.contact_pairs = lambda pairs=pairs: pairs
+        assert env.task.stage(env) == expected, pairs
+    env.close()
+
+
+def test_insertion_stage_logic_on_constructed_states():
+    env = BimanualEnv(make_task("insertion"), cameras=())
+    env.reset(seed=0)
+    cases = [
+        ({("red_peg", RIGHT_FINGER), ("socket-1", LEFT_FINGER), ("red_peg", "table")}, 1),
+        ({("red_peg", RIGHT_FINGER), ("socket-3", LEFT_FINGER)}, 2),
+        ({("red_peg", "socket-2")}, 3),
+        ({("red_peg", "socket-2"), ("socket-1", "table")}, 0),
+        ({("red_peg", "pin")}, 4),
+    ]
+    for pairs, expected in cases:
+        env.contact_pairs = lambda pairs=pairs: pairs
+        assert env.task.stage(env) == expected, pairs
+    env.close()
+
+
+def test_bad_arguments_raise():
+    with pytest.raises(ValueError, match=r"unknown cameras \['vis'\]"):
+        BimanualEnv(make_task("transfer_cube"), cameras=("vis",))
+    with pytest.raises(ValueError, match="unknown task 'stack'"):
+        make_task("stack")
+    env = BimanualEnv(make_task("transfer_cube"), cameras=())
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(14,\)"):
+        env.step(np.zeros(13))
+    with pytest.raises(ValueError, match="non-finite"):
+        env.step(np.full(14, np.nan))
+    env.close()
