@@ -5,6 +5,7 @@ Subcommands:
     train   Train a preset on a directory of ACT-layout HDF5 episodes.
     record  Record scripted demonstrations of a sim task to ACT-layout HDF5.
     video   Write an mp4 or gif of a recorded episode.
+    eval    Roll out a checkpoint in a sim task and report per-stage success rates.
 """
 
 from __future__ import annotations
@@ -96,6 +97,17 @@ def _cmd_video(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from .evaluate import EvalConfig, evaluate, format_result
+
+    result = evaluate(EvalConfig(ckpt=args.ckpt, task=args.task, episodes=args.episodes, seed=args.seed,
+                                 workers=args.workers, video_dir=args.video, out=args.out,
+                                 temporal_ensemble_coeff=args.temporal_ensemble))
+    print(format_result(result))
+    print(f"result: {result['path']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``fewt``."""
     parser = argparse.ArgumentParser(prog="fewt", description="FEWT / freqattn command line")
@@ -149,6 +161,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera", default=None)
     p.add_argument("--stride", type=int, default=1, help="keep every n-th frame")
     p.set_defaults(func=_cmd_video)
+
+    p = sub.add_parser("eval", help="roll out a checkpoint in a sim task")
+    p.add_argument("--ckpt", required=True)
+    p.add_argument("--task", required=True)
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--video", default=None, metavar="DIR", help="write an mp4 of the first rollout here")
+    p.add_argument("--out", default=None, help="JSON result path")
+    p.add_argument("--temporal-ensemble", type=float, default=None, metavar="K",
+                   help="temporal ensembling with weights exp(-K i) (ACT: 0.01)")
+    p.set_defaults(func=_cmd_eval)
     return parser
 
 

@@ -266,3 +266,23 @@ def test_ddp_on_cpu_with_gloo(tiny_data, tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
     assert [s for s, _ in _losses(out)] == [1, 2, 3]
     assert load_checkpoint(out / "last.pt")["step"] == 3
+
+
+@pytest.mark.slow
+@pytest.mark.mujoco
+def test_eval_rollouts_write_a_table_iii_result(tmp_path):
+    pytest.importorskip("mujoco")
+    from fewt_policy import FEWTPolicy
+    from fewt_policy.evaluate import EvalConfig, evaluate, format_result, wilson_interval
+
+    policy = FEWTPolicy(tiny_config(image_size=(48, 64), chunk_size=50, n_action_steps=50))
+    save_checkpoint(tmp_path / "p.pt", policy, step=0)
+    result = evaluate(EvalConfig(ckpt=str(tmp_path / "p.pt"), task="transfer_cube", episodes=2, seed=7,
+                                 progress=False, video_dir=str(tmp_path / "vid")))
+    assert result["seeds"] == [7, 8] and result["episodes"] == 2
+    assert list(result["stage_success_rates"]) == ["touched", "lifted", "transfer attempted", "transferred"]
+    assert all(ep["steps"] == 400 for ep in result["per_episode"])  # no success: full episodes
+    assert (tmp_path / "eval_transfer_cube_7.json").exists() and len(result["videos"]) == 1
+    assert "| Touched |" in format_result(result)
+    lo, hi = wilson_interval(45, 50)
+    assert lo < 0.9 < hi and 0.78 < lo < 0.79  # closed form: 0.786 .. 0.957

@@ -1,0 +1,215 @@
+"""Evaluation: ``fewt eval --ckpt C --task T --episodes 50 --seed S [--workers N] [--video DIR]``.
+
+Rollouts of a checkpoint in the ``sim_tasks`` environments, in parallel worker processes. The
+result reports, like the paper's Table III, the fraction of episodes that reached each stage
+(e.g. Touched / Lifted / Transfer), the mean and max reward, and is written as JSON with the
+checkpoint, the seeds and the episode count.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .constants import IMAGES, IMU, QPOS
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["EvalConfig", "evaluate", "rollout", "format_result", "wilson_interval"]
+
+
+@dataclass
+class EvalConfig:
+    """An evaluation run.
+
+    Args:
+        ckpt: Policy checkpoint (config and normalisation stats inside).
+        task: ``sim_tasks`` task name.
+        episodes: Rollouts.
+        seed: Seed of the first rollout; rollout ``i`` uses ``seed + i``.
+        workers: Worker processes.
+        video_dir: Write an mp4 of the first ``videos`` rollouts here.
+        videos: How many rollouts to film.
+        out: JSON result path (default: ``<ckpt dir>/eval_<task>_<seed>.json``).
+        temporal_ensemble_coeff: Override the checkpoint's inference mode (``None``: keep it).
+        progress: Show a tqdm progress bar.
+    """
+
+    ckpt: str
+    task: str
+    episodes: int = 50
+    seed: int = 1000
+    workers: int = 1
+    video_dir: str | None = None
+    videos: int = 1
+    out: str | None = None
+    temporal_ensemble_coeff: float | None = None
+    progress: bool = True
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.episodes <= 0:
+            raise ValueError(f"episodes must be positive; got {self.episodes}")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1; got {self.workers}")
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a binomial proportion."""
+    if n == 0:
+        return float("nan"), float("nan")
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def _obs_to_batch(obs: dict, cameras: Sequence[str], use_imu: bool) -> dict[str, torch.Tensor]:
+    images = np.stack([obs["images"][c] for c in cameras])  # (N, H, W, 3) uint8
+    batch = {
+        QPOS: torch.as_tensor(obs["qpos"], dtype=torch.float32)[None],
+        IMAGES: torch.from_numpy(images).permute(0, 3, 1, 2).float().div_(255.0)[None],
+    }
+    if use_imu:
+        batch[IMU] = torch.as_tensor(obs["imu"], dtype=torch.float32)[None]
+    return batch
+
+
+def rollout(policy, task: str, seed: int, film: bool = False) -> dict[str, Any]:
+    """Run one episode of ``policy`` in ``task``; returns the stages, rewards and (optionally) frames."""
+    from sim_tasks import make_env
+
+    cfg = policy.config
+    env = make_env(task, cameras=cfg.cameras, image_size=cfg.image_size, terminate_on_success=True)
+    try:
+        obs, info = env.reset(seed=seed)
+        policy.reset()
+        rewards, frames = [], []
+        for _ in range(env.task.episode_len):
+            if film:
+                frames.append(obs["images"][cfg.cameras[0]])
+            action = policy.select_action(_obs_to_batch(obs, cfg.cameras, cfg.use_imu))[0].cpu().numpy()
+            obs, reward, terminated, _, info = env.step(action.astype(np.float64))
+            rewards.append(reward)
+            if terminated:
+                break
+        return {"seed": seed, "max_stage": int(info["stage"]), "success": bool(info["is_success"]),
+                "return": float(np.sum(rewards)), "max_reward": float(np.max(rewards)), "steps": len(rewards),
+                "frames": np.asarray(frames) if film else None}
+    finally:
+        env.close()
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(ckpt: str, coeff: float | None, threads: int) -> None:
+    from .train import load_policy
+
+    torch.set_num_threads(threads)
+    policy = load_policy(ckpt)
+    if coeff is not None:
+        policy.config = policy.config.replace(temporal_ensemble_coeff=coeff, n_action_steps=1)
+        policy.reset()
+    _WORKER["policy"] = policy
+
+
+def _run(task: str, seed: int, film: bool) -> dict[str, Any]:
+    with torch.inference_mode():
+        return rollout(_WORKER["policy"], task, seed, film)
+
+
+def evaluate(cfg: EvalConfig) -> dict[str, Any]:
+    """Evaluate a checkpoint; writes and returns the result dict."""
+    from tqdm import tqdm
+
+    from sim_tasks.tasks import make_task
+
+    task = make_task(cfg.task)
+    t0 = time.perf_counter()
+    seeds = [cfg.seed + i for i in range(cfg.episodes)]
+    films = set(seeds[: cfg.videos]) if cfg.video_dir else set()
+    threads = max(1, (os.cpu_count() or 1) // cfg.workers)
+    episodes = []
+    bar = tqdm(total=len(seeds), desc=f"eval {cfg.task}", unit="ep", disable=not cfg.progress)
+    if cfg.workers == 1:
+        _init_worker(cfg.ckpt, cfg.temporal_ensemble_coeff, threads)
+        for s in seeds:
+            episodes.append(_run(cfg.task, s, s in films))
+            bar.update(1)
+    else:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                 initargs=(cfg.ckpt, cfg.temporal_ensemble_coeff, threads)) as pool:
+            for ep in pool.map(_run, [cfg.task] * len(seeds), seeds, [s in films for s in seeds]):
+                episodes.append(ep)
+                bar.update(1)
+    bar.close()
+
+    videos = []
+    if cfg.video_dir:
+        import imageio.v2 as imageio
+
+        Path(cfg.video_dir).mkdir(parents=True, exist_ok=True)
+        for ep in episodes:
+            if ep["frames"] is not None and len(ep["frames"]):
+                path = Path(cfg.video_dir) / f"{cfg.task}_seed{ep['seed']}.mp4"
+                imageio.mimsave(path, list(ep["frames"]), fps=50, macro_block_size=1)
+                videos.append(str(path))
+    for ep in episodes:
+        ep.pop("frames", None)
+
+    n = len(episodes)
+    stages = np.array([ep["max_stage"] for ep in episodes])
+    stage_rates = {name: float(np.mean(stages >= k)) for k, name in enumerate(task.stage_names, start=1)}
+    successes = int(np.sum(stages >= task.max_stage))
+    result = {
+        "checkpoint": str(cfg.ckpt),
+        "task": cfg.task,
+        "episodes": n,
+        "seeds": seeds,
+        "stage_names": list(task.stage_names),
+        "stage_success_rates": stage_rates,
+        "success_rate": successes / n,
+        "success_ci95": wilson_interval(successes, n),
+        "mean_return": float(np.mean([ep["return"] for ep in episodes])),
+        "mean_max_reward": float(np.mean([ep["max_reward"] for ep in episodes])),
+        "max_reward": float(np.max([ep["max_reward"] for ep in episodes])),
+        "per_episode": episodes,
+        "videos": videos,
+        "seconds": time.perf_counter() - t0,
+        "config": {k: v for k, v in asdict(cfg).items() if k != "extra"},
+    }
+    out = Path(cfg.out) if cfg.out else Path(cfg.ckpt).parent / f"eval_{cfg.task}_{cfg.seed}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    tmp.write_text(json.dumps(result, indent=2))
+    os.replace(tmp, out)
+    result["path"] = str(out)
+    return result
+
+
+def format_result(result: dict[str, Any], name: str | None = None) -> str:
+    """A Table III-style markdown row block: percent of episodes reaching each stage."""
+    names = result["stage_names"]
+    lo, hi = result["success_ci95"]
+    head = "| policy | " + " | ".join(n.capitalize() for n in names) + " | success 95% CI | mean max reward |"
+    sep = "|---|" + "---:|" * (len(names) + 2)
+    row = (f"| {name or Path(result['checkpoint']).parent.name} | "
+           + " | ".join(f"{100 * result['stage_success_rates'][n]:.0f}" for n in names)
+           + f" | {100 * lo:.0f}-{100 * hi:.0f} | {result['mean_max_reward']:.2f} |")
+    return "\n".join([head, sep, row, "", f"{result['episodes']} episodes, seeds {result['seeds'][0]}..."
+                      f"{result['seeds'][-1]}, task {result['task']}"])
