@@ -6,6 +6,9 @@ Subcommands:
     record  Record scripted demonstrations of a sim task to ACT-layout HDF5.
     video   Write an mp4 or gif of a recorded episode.
     eval    Roll out a checkpoint in a sim task and report per-stage success rates.
+    flops   Table I: parameters and FLOPs per preset, with deltas against act.
+    gradcam Grad-CAM panel of one or two checkpoints on a recorded frame (Fig. 3).
+    plots   Alpha over training (Fig. 6), training curves, success-rate distributions (Fig. 8).
 """
 
 from __future__ import annotations
@@ -108,6 +111,55 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_flops(args: argparse.Namespace) -> int:
+    from .analysis.flops_table import format_cost_table, policy_costs, write_cost_tables
+
+    rows = policy_costs(args.presets, args.image_size, args.scale)
+    print(format_cost_table(rows, args.image_size))
+    if args.out:
+        paths = write_cost_tables(rows, args.image_size, args.out)
+        print("written:", ", ".join(paths.values()))
+    return 0
+
+
+def _cmd_gradcam(args: argparse.Namespace) -> int:
+    from .analysis.gradcam import gradcam_panel
+    from .dataset import EpisodeDataset
+    from .train import load_policy
+
+    policies = [load_policy(c) for c in args.ckpt]
+    cfg = policies[0].config
+    if args.camera not in cfg.cameras:
+        raise SystemExit(f"camera {args.camera!r} is not one of the policy's cameras {cfg.cameras}")
+    sample = EpisodeDataset([args.episode], cfg)[(0, args.frame)]
+    obs = {"qpos": sample["qpos"][None], "images": sample["images"][None]}
+    if cfg.use_imu:
+        obs["imu"] = sample["imu"][None]
+    names = args.names or [c.split("/")[-2] if "/" in c else c for c in args.ckpt]
+    target = int(args.target) if args.target.isdigit() else args.target
+    out = gradcam_panel(list(zip(names, policies)), obs, args.out, cfg.cameras.index(args.camera), target)
+    print(out)
+    return 0
+
+
+def _cmd_plots(args: argparse.Namespace) -> int:
+    from .analysis.plots import alpha_history, plot_alpha, plot_success_distributions, plot_training_curves
+
+    runs = dict(r.split("=", 1) if "=" in r else (r.rstrip("/").split("/")[-1], r) for r in args.runs or [])
+    if runs:
+        print(plot_training_curves(runs, f"{args.out}/training_curves.png"))
+        alphas = {k: h for k, v in runs.items() if (h := alpha_history(v))}
+        if alphas:
+            print(plot_alpha(alphas, f"{args.out}/alpha.png"))
+    if args.evals:
+        groups: dict[str, list[str]] = {}
+        for item in args.evals:
+            label, _, path = item.partition("=")
+            groups.setdefault(label, []).append(path)
+        print(plot_success_distributions(groups, f"{args.out}/success_rates.png"))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``fewt``."""
     parser = argparse.ArgumentParser(prog="fewt", description="FEWT / freqattn command line")
@@ -173,6 +225,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--temporal-ensemble", type=float, default=None, metavar="K",
                    help="temporal ensembling with weights exp(-K i) (ACT: 0.01)")
     p.set_defaults(func=_cmd_eval)
+
+    p = sub.add_parser("flops", help="parameters and FLOPs per preset (Table I)")
+    p.add_argument("--presets", nargs="+", default=["act", "ema_act", "fe_ema_act", "ts_dwt_act", "fewt"])
+    p.add_argument("--image-size", type=parse_size, default=(480, 640))
+    p.add_argument("--scale", default="full", choices=sorted(SCALES))
+    p.add_argument("--out", default=None, help="directory for flops.md / flops.csv / flops_by_module.csv")
+    p.set_defaults(func=_cmd_flops)
+
+    p = sub.add_parser("gradcam", help="Grad-CAM panel of checkpoints on a recorded frame (Fig. 3)")
+    p.add_argument("--ckpt", nargs="+", required=True, help="one or two checkpoints (e.g. ACT and FEWT)")
+    p.add_argument("--names", nargs="+", default=None)
+    p.add_argument("--episode", required=True, help="an episode_*.hdf5")
+    p.add_argument("--frame", type=int, default=0)
+    p.add_argument("--camera", default="top")
+    p.add_argument("--target", default="first_action", help="'first_action' or a joint index")
+    p.add_argument("--out", default="gradcam.png")
+    p.set_defaults(func=_cmd_gradcam)
+
+    p = sub.add_parser("plots", help="training curves, alpha (Fig. 6) and success-rate distributions (Fig. 8)")
+    p.add_argument("--runs", nargs="*", help="run directories, optionally LABEL=DIR")
+    p.add_argument("--evals", nargs="*", help="LABEL=eval.json, repeatable per label")
+    p.add_argument("--out", default=".")
+    p.set_defaults(func=_cmd_plots)
     return parser
 
 

@@ -42,13 +42,26 @@ def _zero(inputs: list[Any], outputs: list[Any]) -> float:
     return 0.0
 
 
+def _sdpa(inputs: list[Any], outputs: list[Any]) -> float:
+    """``scaled_dot_product_attention``: Q K^T and A V (one flop per multiply-add) plus the softmax."""
+    from fvcore.nn.jit_handles import get_shape
+
+    q, k = get_shape(inputs[0]), get_shape(inputs[1])
+    *batch, length, dim = q
+    source = k[-2]
+    n = 1
+    for b in batch:
+        n *= b
+    return 2 * n * length * source * dim + 5 * n * length * source
+
+
 # Elementwise operators counted at one flop per output element (softmax: exp, sum, divide, max and
 # subtract: five). Data movement (index_select, pad, roll, stack, ...) is free.
 _ELEMENTWISE = (
     "aten::add", "aten::add_", "aten::sub", "aten::sub_", "aten::mul", "aten::mul_", "aten::div", "aten::div_",
     "aten::rsub", "aten::sigmoid", "aten::sigmoid_", "aten::tanh", "aten::exp", "aten::gelu", "aten::silu",
     "aten::relu", "aten::relu_", "aten::hardtanh", "aten::hardtanh_", "aten::neg", "aten::sum", "aten::mean",
-    "aten::sqrt", "aten::rsqrt", "aten::pow", "aten::abs", "aten::clamp", "aten::clamp_min",
+    "aten::sqrt", "aten::rsqrt", "aten::pow", "aten::abs", "aten::clamp", "aten::clamp_min", "aten::sin", "aten::cos",
     "aten::upsample_linear1d", "aten::adaptive_avg_pool1d", "aten::max_pool2d", "aten::avg_pool2d",
     "aten::scaled_dot_product_attention_math",
 )
@@ -65,6 +78,7 @@ def extra_handles() -> dict[str, Any]:
     handles: dict[str, Any] = {op: _numel_out() for op in _ELEMENTWISE}
     handles["aten::softmax"] = _numel_out(5.0)
     handles["aten::_softmax"] = _numel_out(5.0)
+    handles["aten::scaled_dot_product_attention"] = _sdpa
     handles.update(dict.fromkeys(_FREE, _zero))
     return handles
 

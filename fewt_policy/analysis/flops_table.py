@@ -1,0 +1,95 @@
+"""Table I: parameters and FLOPs per preset, with deltas against ``act`` and a per-module breakdown."""
+
+from __future__ import annotations
+
+import csv
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from freqattn.analysis import count_flops, count_params
+
+from ..modeling_fewt import FEWTPolicy
+from ..presets import make_policy
+
+__all__ = ["PolicyCost", "policy_costs", "format_cost_table", "write_cost_tables", "InferenceGraph"]
+
+
+class InferenceGraph(nn.Module):
+    """The policy's inference path (z = 0) as ``forward(qpos, images[, imu])``, for counting and CAMs."""
+
+    def __init__(self, policy: FEWTPolicy) -> None:
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, qpos: torch.Tensor, images: torch.Tensor, imu: torch.Tensor | None = None) -> torch.Tensor:
+        """``(B, S), (B, N, 3, H, W)[, (B, 6)] -> (B, K, A)`` normalised actions."""
+        pred, _ = self.policy.model(qpos, images, imu)
+        return pred
+
+
+@dataclass
+class PolicyCost:
+    """Cost of one preset."""
+
+    preset: str
+    params: int
+    flops: int
+    by_module: dict[str, int]
+    uncounted: dict[str, int]
+
+
+def policy_costs(presets: Sequence[str], image_size: tuple[int, int] = (480, 640), scale: str = "full",
+                 **overrides) -> list[PolicyCost]:
+    """Trainable parameters and inference FLOPs (one camera, batch 1) of each preset."""
+    rows = []
+    for name in presets:
+        policy = make_policy(name, scale, image_size=tuple(image_size), **overrides).eval()
+        cfg = policy.config
+        inputs = (torch.zeros(1, cfg.state_dim), torch.rand(1, len(cfg.cameras), 3, *cfg.image_size))
+        if cfg.use_imu:
+            inputs = (*inputs, torch.zeros(1, cfg.imu_dim))
+        report = count_flops(InferenceGraph(policy), inputs)
+        rows.append(PolicyCost(name, count_params(policy), report.total, report.by_module, report.unsupported))
+    return rows
+
+
+def format_cost_table(rows: Sequence[PolicyCost], image_size: tuple[int, int]) -> str:
+    """Markdown table in the layout of the paper's Table I (deltas against the first row)."""
+    base = rows[0]
+    lines = [
+        f"Inference cost per image at {image_size[0]}x{image_size[1]}, one camera (fvcore: 1 multiply-add = 1 flop; "
+        "sigmoid, softmax and elementwise products counted)",
+        "",
+        f"| preset | params (M) | d params vs {base.preset} | MFLOPs | d MFLOPs vs {base.preset} | uncounted ops |",
+        "|---|---:|---:|---:|---:|---|",
+    ]
+    for r in rows:
+        unc = ", ".join(f"{k} x{v}" for k, v in sorted(r.uncounted.items())) or "none"
+        lines.append(f"| {r.preset} | {r.params / 1e6:.4f} | {r.params - base.params:+,} | {r.flops / 1e6:,.2f} | "
+                     f"{(r.flops - base.flops) / 1e6:+,.2f} | {unc} |")
+    return "\n".join(lines)
+
+
+def write_cost_tables(rows: Sequence[PolicyCost], image_size: tuple[int, int], out_dir: str | os.PathLike) -> dict:
+    """Write ``flops.md``, ``flops.csv`` and ``flops_by_module.csv``; returns their paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "flops.md").write_text(format_cost_table(rows, image_size) + "\n")
+    with open(out / "flops.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["preset", "params", "flops", "d_params", "d_flops"])
+        for r in rows:
+            w.writerow([r.preset, r.params, r.flops, r.params - rows[0].params, r.flops - rows[0].flops])
+    with open(out / "flops_by_module.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["preset", "module", "flops"])
+        for r in rows:
+            for module, flops in sorted(r.by_module.items()):
+                if module.count(".") <= 4:
+                    w.writerow([r.preset, module or "(total)", flops])
+    return {k: str(out / k) for k in ("flops.md", "flops.csv", "flops_by_module.csv")}

@@ -1,0 +1,99 @@
+"""Grad-CAM heat maps of a policy's prediction over a camera image (paper Fig. 3), with pytorch-grad-cam.
+
+The target is a regression quantity, never the classifier default: the L2 norm of the first
+predicted action (``"first_action"``) or one joint of it (an int index).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..constants import IMAGES
+from ..modeling_fewt import FEWTPolicy
+
+__all__ = ["PolicyCAM", "gradcam_maps", "gradcam_panel", "default_target_layer"]
+
+
+class PolicyCAM(nn.Module):
+    """``forward(image (B, 3, H, W)) -> (B, K * A)``: one camera varies, the rest of the observation is fixed."""
+
+    def __init__(self, policy: FEWTPolicy, obs: dict[str, torch.Tensor], camera: int = 0) -> None:
+        super().__init__()
+        self.policy, self.camera = policy, camera
+        self.qpos, self.images, self.imu = policy._prepare(obs)  # normalised, (1, ...)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        image = (image - self.policy.image_mean) / self.policy.image_std
+        images = self.images.expand(image.shape[0], *self.images.shape[1:]).clone()
+        images[:, self.camera] = image
+        qpos = self.qpos.expand(image.shape[0], -1)
+        imu = None if self.imu is None else self.imu.expand(image.shape[0], -1)
+        pred, _ = self.policy.model(qpos, images, imu)
+        return pred.flatten(1)
+
+
+def default_target_layer(policy: FEWTPolicy) -> nn.Module:
+    """The backbone's ``layer4`` (which ends with the FE-EMA / EMA block when there is one)."""
+    return policy.model.backbone.layer4
+
+
+def _target(kind: str | int, action_dim: int):
+    if kind == "first_action":
+        return lambda out: out[:action_dim].norm()
+    if isinstance(kind, int):
+        if not 0 <= kind < action_dim:
+            raise ValueError(f"joint index {kind} is outside [0, {action_dim})")
+        return lambda out: out[kind]
+    raise ValueError(f"target must be 'first_action' or a joint index; got {kind!r}")
+
+
+def gradcam_maps(policy: FEWTPolicy, obs: dict[str, torch.Tensor], camera: int = 0,
+                 target: str | int = "first_action", layer: nn.Module | None = None) -> np.ndarray:
+    """Grad-CAM map ``(H, W)`` in [0, 1] of ``target`` for camera ``camera`` of a single observation."""
+    from pytorch_grad_cam import GradCAM
+
+    policy.eval()
+    wrapper = PolicyCAM(policy, obs, camera)
+    layer = layer or default_target_layer(policy)
+    image = obs[IMAGES][:, camera].float()
+    with GradCAM(model=wrapper, target_layers=[layer]) as cam:
+        maps = cam(input_tensor=image, targets=[_target(target, policy.config.action_dim)])
+    return maps[0]
+
+
+def gradcam_panel(policies: Sequence[tuple[str, FEWTPolicy]], obs: dict[str, torch.Tensor], out: str | os.PathLike,
+                  camera: int = 0, target: str | int = "first_action", title: str | None = None) -> Path:
+    """Side-by-side panel (paper Fig. 3): the frame, then each policy's heat map over it. Writes a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    frame = obs[IMAGES][0, camera].permute(1, 2, 0).cpu().numpy()
+    fig, axes = plt.subplots(1, len(policies) + 1, figsize=(4.2 * (len(policies) + 1), 3.6), squeeze=False)
+    axes = axes[0]
+    axes[0].imshow(frame)
+    axes[0].set_title("camera frame")
+    for ax, (name, policy) in zip(axes[1:], policies):
+        heat = gradcam_maps(policy, obs, camera, target)
+        ax.imshow(frame)
+        im = ax.imshow(heat, cmap="jet", alpha=0.45, vmin=0, vmax=1)
+        ax.set_title(f"{name}: Grad-CAM" + (" (no positive evidence)" if heat.max() <= 0 else ""))
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    cbar = fig.colorbar(im, ax=list(axes), fraction=0.025, pad=0.02)
+    cbar.set_label("relevance (normalised)")
+    what = "first predicted action (L2 norm)" if target == "first_action" else f"joint {target} of the first action"
+    fig.suptitle(title or f"Grad-CAM of the {what}, backbone layer4")
+    from .plots import _save
+
+    return _save(fig, out)
+
+

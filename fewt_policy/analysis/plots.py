@@ -1,0 +1,186 @@
+"""Figures: training curves, FE-EMA alpha over training (Fig. 6), TS-DWT attention (Fig. 7) and
+success-rate distributions (Fig. 8). Every function writes a PNG and returns its path."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from collections import defaultdict
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..modeling_fewt import FEWTPolicy
+
+__all__ = [
+    "read_metrics",
+    "alpha_history",
+    "plot_training_curves",
+    "plot_alpha",
+    "tsdwt_attention",
+    "plot_tsdwt_attention",
+    "plot_success_distributions",
+]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, out: str | os.PathLike) -> Path:
+    """Save as PNG; the panel titles and axis labels go into the PNG metadata (read by the tests)."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    axes = [ax for ax in fig.axes if ax.get_label() != "<colorbar>"]
+    description = json.dumps([{"title": ax.get_title(), "xlabel": ax.get_xlabel(), "ylabel": ax.get_ylabel()}
+                              for ax in axes])
+    fig.savefig(out, dpi=110, bbox_inches="tight", metadata={"Description": description})
+    _plt().close(fig)
+    return out
+
+
+def read_metrics(run_dir: str | os.PathLike) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """``metrics.csv`` of a run as ``{column: (steps, values)}`` (empty cells skipped)."""
+    path = Path(run_dir) / "metrics.csv"
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist (not a training run directory?)")
+    cols: dict[str, list[tuple[int, float]]] = defaultdict(list)
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            step = int(row["step"])
+            for k, v in row.items():
+                if k != "step" and v not in ("", None):
+                    cols[k].append((step, float(v)))
+    return {k: (np.array([s for s, _ in v]), np.array([x for _, x in v])) for k, v in cols.items()}
+
+
+def alpha_history(run_dir: str | os.PathLike) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The logged alpha of every FE-EMA module over training steps."""
+    return {k.removeprefix("alpha/"): v for k, v in read_metrics(run_dir).items() if k.startswith("alpha/")}
+
+
+def plot_training_curves(runs: Mapping[str, str | os.PathLike], out: str | os.PathLike) -> Path:
+    """Training L1, KL and validation loss of several runs (``{label: run_dir}``)."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    for label, run in runs.items():
+        m = read_metrics(run)
+        for ax, key in zip(axes, ("train/l1", "train/kl", "val/loss")):
+            if key in m:
+                ax.plot(*m[key], label=label, marker="o" if key == "val/loss" else None, ms=3)
+    for ax, (key, ylabel) in zip(axes, (("train/l1", "L1 (normalised actions)"), ("train/kl", "KL (nats)"),
+                                       ("val/loss", "L1 + w * KL"))):
+        ax.set_title(key)
+        ax.set_xlabel("training step")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend()
+    axes[0].set_yscale("log")
+    return _save(fig, out)
+
+
+def plot_alpha(histories: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]], out: str | os.PathLike) -> Path:
+    """Fig. 6: alpha of each FE-EMA module over training (``{run label: alpha_history(run)}``)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.8))
+    for label, hist in histories.items():
+        for module, (steps, values) in hist.items():
+            short = module.replace("model.backbone.", "")
+            ax.plot(steps, values, label=f"{label}: {short}")
+    ax.axhline(0.5, color="grey", lw=0.8, ls="--", label="balanced (0.5)")
+    ax.set_xlabel("training step")
+    ax.set_ylabel("alpha (weight of the spatial branch)")
+    ax.set_ylim(0, 1)
+    ax.set_title("FE-EMA fusion weight alpha during training")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, out)
+
+
+@torch.no_grad()
+def tsdwt_attention(policy: FEWTPolicy, obs: Mapping[str, torch.Tensor], layer: int | None = None) -> dict:
+    """TS-DWT's attention weights and the encoder tokens before and after it, for one observation.
+
+    Returns:
+        ``{"weights", "before", "after"}``, each ``(L, C)`` numpy arrays (tokens x channels).
+    """
+    if not policy.model.ts_dwt:
+        raise ValueError("this policy has no TS-DWT block (ts_dwt=False)")
+    key = str(layer) if layer is not None else sorted(policy.model.ts_dwt, key=int)[-1]
+    block = policy.model.ts_dwt[key]
+    seen: dict[str, torch.Tensor] = {}
+    h1 = block.register_forward_hook(lambda m, i, o: seen.update(before=i[0], after=o))
+    h2 = block.gate.register_forward_hook(lambda m, i, o: seen.update(weights=o))
+    try:
+        policy.eval()
+        policy.predict_action_chunk(dict(obs))
+    finally:
+        h1.remove()
+        h2.remove()
+    return {k: v[0].float().cpu().numpy() for k, v in seen.items()}
+
+
+def _spectrum(x: np.ndarray) -> np.ndarray:
+    """|rFFT| along the token axis: ``(L, C) -> (F, C)``, frequency from low to high."""
+    return np.abs(np.fft.rfft(x - x.mean(0, keepdims=True), axis=0))
+
+
+def plot_tsdwt_attention(att: Mapping[str, np.ndarray], out: str | os.PathLike) -> Path:
+    """Fig. 7: attention weights, and the encoder output without / with TS-DWT, over channel x frequency."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(17, 4.2), gridspec_kw={"wspace": 0.35})
+    panels = (("weights", "TS-DWT attention weights"), ("before", "encoder output without TS-DWT"),
+              ("after", "encoder output with TS-DWT"))
+    for ax, (key, title) in zip(axes, panels):
+        spec = _spectrum(att[key])[1:]  # the constant (DC) bin is removed with the mean
+        n_freq, n_chan = spec.shape
+        im = ax.imshow(spec, aspect="auto", origin="lower", cmap="viridis",
+                       extent=(-0.5, n_chan - 0.5, 0.5, n_freq + 0.5))
+        ax.set_title(title)
+        ax.set_xlabel("channel")
+        ax.set_ylabel("frequency bin along the tokens (1 = lowest)")
+        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.03).set_label("|FFT| magnitude")
+    fig.suptitle("Frequency content over the encoder tokens, per channel", y=1.02)
+    return _save(fig, out)
+
+
+def plot_success_distributions(groups: Mapping[str, Sequence[str | os.PathLike]], out: str | os.PathLike,
+                               metric: str = "success_rate") -> Path:
+    """Fig. 8: violin and box plots of success rates over repeated evaluations.
+
+    Args:
+        groups: ``{policy label: [eval JSON paths]}``; each file is one repeated evaluation.
+        out: PNG path.
+        metric: JSON key to plot (``success_rate``).
+    """
+    plt = _plt()
+    labels, data = [], []
+    for label, files in groups.items():
+        values = [100 * json.loads(Path(f).read_text())[metric] for f in files]
+        if not values:
+            raise ValueError(f"no evaluation files for {label!r}")
+        labels.append(label)
+        data.append(values)
+    fig, ax = plt.subplots(figsize=(2.2 + 1.6 * len(labels), 4))
+    pos = np.arange(1, len(labels) + 1)
+    if all(len(d) > 1 for d in data):
+        ax.violinplot(data, positions=pos, showextrema=False)
+    ax.boxplot(data, positions=pos, widths=0.25)
+    for p, d in zip(pos, data):
+        med = float(np.median(d))
+        ax.annotate(f"median {med:.0f}%", (p, med), xytext=(8, 4), textcoords="offset points", fontsize=9)
+        ax.scatter(np.full(len(d), p), d, s=10, color="k", alpha=0.6, zorder=3)
+    ax.set_xticks(pos, labels)
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(-5, 105)
+    ax.set_title(f"success rate over repeated evaluations ({', '.join(str(len(d)) for d in data)} runs)")
+    ax.grid(alpha=0.3, axis="y")
+    return _save(fig, out)
