@@ -18,7 +18,7 @@ $(STAMP): $(BIN)/python pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/fewt blocks --image-size 120x160
+	$(BIN)/fewt quickstart --budget-minutes 30 --out runs/quickstart
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -9,6 +9,7 @@ Subcommands:
     flops   Table I: parameters and FLOPs per preset, with deltas against act.
     gradcam Grad-CAM panel of one or two checkpoints on a recorded frame (Fig. 3).
     plots   Alpha over training (Fig. 6), training curves, success-rate distributions (Fig. 8).
+    quickstart  Record, train ACT and FEWT, evaluate both and write a report (``make demo``).
 """
 
 from __future__ import annotations
@@ -160,6 +161,15 @@ def _cmd_plots(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_quickstart(args: argparse.Namespace) -> int:
+    from .quickstart import QuickstartConfig, quickstart
+
+    res = quickstart(QuickstartConfig(task=args.task, budget_minutes=args.budget_minutes, out=args.out,
+                                      seed=args.seed, workers=args.workers))
+    print(f"report: {res['report']['markdown']} and {res['report']['html']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``fewt``."""
     parser = argparse.ArgumentParser(prog="fewt", description="FEWT / freqattn command line")
@@ -248,6 +258,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--evals", nargs="*", help="LABEL=eval.json, repeatable per label")
     p.add_argument("--out", default=".")
     p.set_defaults(func=_cmd_plots)
+
+    p = sub.add_parser("quickstart", help="FEWT end to end on a CPU: record, train, evaluate, report")
+    p.add_argument("--task", default="transfer_cube")
+    p.add_argument("--budget-minutes", type=float, default=30.0)
+    p.add_argument("--out", default="runs/quickstart")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=2)
+    p.set_defaults(func=_cmd_quickstart)
     return parser
 
 

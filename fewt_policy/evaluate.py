@@ -39,8 +39,9 @@ class EvalConfig:
         episodes: Rollouts.
         seed: Seed of the first rollout; rollout ``i`` uses ``seed + i``.
         workers: Worker processes.
-        video_dir: Write an mp4 of the first ``videos`` rollouts here.
+        video_dir: Write a video of the first ``videos`` rollouts here.
         videos: How many rollouts to film.
+        video_format: ``"mp4"`` or ``"gif"``.
         out: JSON result path (default: ``<ckpt dir>/eval_<task>_<seed>.json``).
         temporal_ensemble_coeff: Override the checkpoint's inference mode (``None``: keep it).
         progress: Show a tqdm progress bar.
@@ -53,6 +54,7 @@ class EvalConfig:
     workers: int = 1
     video_dir: str | None = None
     videos: int = 1
+    video_format: str = "mp4"
     out: str | None = None
     temporal_ensemble_coeff: float | None = None
     progress: bool = True
@@ -63,6 +65,8 @@ class EvalConfig:
             raise ValueError(f"episodes must be positive; got {self.episodes}")
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1; got {self.workers}")
+        if self.video_format not in ("mp4", "gif"):
+            raise ValueError(f"video_format must be 'mp4' or 'gif'; got {self.video_format!r}")
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -166,8 +170,12 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         Path(cfg.video_dir).mkdir(parents=True, exist_ok=True)
         for ep in episodes:
             if ep["frames"] is not None and len(ep["frames"]):
-                path = Path(cfg.video_dir) / f"{cfg.task}_seed{ep['seed']}.mp4"
-                imageio.mimsave(path, list(ep["frames"]), fps=50, macro_block_size=1)
+                name = Path(cfg.ckpt).parent.name
+                path = Path(cfg.video_dir) / f"{name}_{cfg.task}_seed{ep['seed']}.{cfg.video_format}"
+                if cfg.video_format == "gif":  # every 4th frame at 12.5 fps: real time, small files
+                    imageio.mimsave(path, list(ep["frames"][::4]), duration=80, loop=0)
+                else:
+                    imageio.mimsave(path, list(ep["frames"]), fps=50, macro_block_size=1)
                 videos.append(str(path))
     for ep in episodes:
         ep.pop("frames", None)

@@ -12,6 +12,9 @@ new state, which is what the reward reads.
 from __future__ import annotations
 
 import contextlib
+import functools
+import importlib
+import importlib.util
 import logging
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
@@ -199,6 +202,18 @@ def _fix_mocap_welds(spec: mujoco.MjSpec) -> None:
             eq.solimp = _WELD_SOLIMP
 
 
+@functools.cache
+def _preload_triton() -> None:
+    """Import triton (if installed) before the first EGL context exists.
+
+    Note: with a CUDA build of torch, importing triton after MuJoCo has created an EGL context
+    (e.g. ``import timm`` after recording, which pulls in torch._dynamo) segfaults in
+    ``triton._C.libtriton``; importing it first is harmless.
+    """
+    if importlib.util.find_spec("triton") is not None:
+        importlib.import_module("triton")
+
+
 def _joint_qpos_size(jtype: int) -> int:
     return {mujoco.mjtJoint.mjJNT_FREE: 7, mujoco.mjtJoint.mjJNT_BALL: 4}.get(jtype, 1)
 
@@ -306,6 +321,7 @@ class BimanualEnv(gym.Env):
 
     def _renderer_for(self) -> mujoco.Renderer:
         if self._renderer is None:
+            _preload_triton()
             h, w = self.image_size
             self._renderer = mujoco.Renderer(self.model, height=h, width=w)
         return self._renderer

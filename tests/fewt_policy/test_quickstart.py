@@ -1,0 +1,45 @@
+"""The quickstart on a micro budget: every artifact of the report exists and is well formed; reruns resume."""
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+pytestmark = [pytest.mark.slow, pytest.mark.mujoco]
+
+
+def test_micro_quickstart_report_and_resume(tmp_path):
+    from PIL import Image
+
+    from fewt_policy.quickstart import QuickstartConfig, plan, quickstart
+
+    cfg = QuickstartConfig(budget_minutes=0.3, out=str(tmp_path / "qs"), workers=1, progress=False)
+    p = plan(cfg.budget_minutes)
+    res = quickstart(cfg)
+    out = tmp_path / "qs"
+    md = (out / "report.md").read_text()
+    html = (out / "report.html").read_text()
+    for section in ("What this run can and cannot show", "Success rates", "Training curves", "alpha",
+                    "Grad-CAM", "Parameters and FLOPs", "Rollouts", "Full-scale commands", "Wilson interval"):
+        assert section in md, section
+    assert "<table>" in html and html.count("<img") == 3 + 2
+    for fig in res["report"]["figures"]:
+        img = np.asarray(Image.open(fig).convert("RGB"), dtype=np.float32)
+        assert img.std() > 10 and img.shape[0] > 100
+    gifs = res["report"]["gifs"]
+    assert len(gifs) == 2 and all(Image.open(g).n_frames > 10 for g in gifs)
+    for preset in ("act", "fewt"):
+        result = json.loads((out / f"eval_{preset}.json").read_text())
+        assert result["episodes"] == p.eval_episodes and result["seeds"] == [10_000, 10_001][: p.eval_episodes]
+        assert f"| {preset} |" in md
+    assert res["train_act"]["step"] == res["train_fewt"]["step"] == p.steps
+
+    t0 = time.perf_counter()
+    quickstart(cfg)  # everything is done: every stage is skipped
+    assert time.perf_counter() - t0 < 10
+    (out / "stages" / "eval_fewt.json").unlink()
+    (out / "stages" / "report.json").unlink()
+    again = quickstart(cfg)
+    assert again["eval_fewt"]["path"].endswith("eval_fewt.json")
