@@ -17,6 +17,7 @@ block_args=dict(attn_layer=FEEMA))``.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 from einops import rearrange, repeat
@@ -94,7 +95,7 @@ class EMA(_GroupedAttention):
         **kwargs: timm's ``device`` / ``dtype`` factory keywords.
     """
 
-    def __init__(self, channels: int, factor: int = 32, **kwargs) -> None:
+    def __init__(self, channels: int, factor: int = 32, **kwargs: Any) -> None:
         dd = factory_kwargs(kwargs)
         super().__init__(channels, factor, "EMA", dd)
         cg = channels // factor
@@ -152,7 +153,7 @@ class FEEMA(_GroupedAttention):
     """
 
     def __init__(
-        self, channels: int, factor: int = 32, wavelet: str = "haar", freq_groups: int | None = None, **kwargs
+        self, channels: int, factor: int = 32, wavelet: str = "haar", freq_groups: int | None = None, **kwargs: Any
     ) -> None:
         dd = factory_kwargs(kwargs)
         super().__init__(channels, factor, "FEEMA", dd)

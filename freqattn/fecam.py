@@ -18,6 +18,7 @@ Deviations from the official code (its defects):
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 from torch import nn
@@ -58,7 +59,9 @@ class FECAM(nn.Module):
         **kwargs: timm's ``device`` / ``dtype`` factory keywords.
     """
 
-    def __init__(self, seq_len: int, hidden_ratio: int = 2, dropout: float = 0.1, norm: bool = True, **kwargs) -> None:
+    def __init__(
+        self, seq_len: int, hidden_ratio: int = 2, dropout: float = 0.1, norm: bool = True, **kwargs: Any
+    ) -> None:
         super().__init__()
         dd = factory_kwargs(kwargs)
         if not isinstance(seq_len, int) or seq_len <= 0:

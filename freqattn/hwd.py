@@ -12,6 +12,8 @@ names); the wavelet is configurable (Haar by default).
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from einops import rearrange
 from torch import nn
@@ -48,7 +50,7 @@ class WaveletDownsample(nn.Module):
         out_channels: int | None = None,
         stride: int = 2,
         wavelet: str = "haar",
-        **kwargs,
+        **kwargs: Any,
     ) -> None:
         super().__init__()
         alias = kwargs.pop("channels", None)

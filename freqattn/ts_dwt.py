@@ -20,6 +20,8 @@ Interpretations where the paper is silent:
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 import torch.nn.functional as F
 from einops import rearrange
@@ -50,7 +52,7 @@ class TSDWT(nn.Module):
     """
 
     def __init__(
-        self, channels: int, wavelet: str = "haar", mode: str = "zero", kernel_size: int = 3, **kwargs
+        self, channels: int, wavelet: str = "haar", mode: str = "zero", kernel_size: int = 3, **kwargs: Any
     ) -> None:
         super().__init__()
         dd = factory_kwargs(kwargs)

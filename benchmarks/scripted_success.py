@@ -1,0 +1,45 @@
+"""Scripted-demonstration success per task over seeds (plan + joint replay, no rendering).
+
+Usage::
+
+    MUJOCO_GL=egl .venv/bin/python benchmarks/scripted_success.py [--seeds 50] [--tasks transfer_cube insertion]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import Counter
+
+from _common import machine, table
+
+
+def main() -> None:
+    from sim_tasks.scripted import plan_episode, replay_episode
+    from sim_tasks.tasks import TASKS, make_task
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=50)
+    parser.add_argument("--tasks", nargs="+", default=sorted(TASKS))
+    args = parser.parse_args()
+    print(machine())
+    rows = []
+    for name in args.tasks:
+        task = make_task(name)
+        t0 = time.perf_counter()
+        stages, failed = Counter(), []
+        for seed in range(args.seeds):
+            ep = replay_episode(task, plan_episode(task, seed), cameras=())
+            stages[ep.max_stage] += 1
+            if not ep.success:
+                failed.append(seed)
+        ok = args.seeds - len(failed)
+        rows.append([name, f"{ok}/{args.seeds} ({100 * ok / args.seeds:.0f}%)",
+                     ", ".join(f"{k}: {v}" for k, v in sorted(stages.items())), str(failed or "-"),
+                     f"{time.perf_counter() - t0:.0f}"])
+    print()
+    print(table(["task", "scripted success (replayed)", "highest stage: episodes", "failed seeds", "s"], rows))
+
+
+if __name__ == "__main__":
+    main()
