@@ -18,6 +18,7 @@ __version__ = "0.1.0"
 ENVS: dict[str, tuple[str, int]] = {
     "TransferCube": ("transfer_cube", 400),
     "Insertion": ("insertion", 400),
+    "BuildingBlocks": ("building_blocks", 400),
 }
 
 __all__ = ["ENVS", "DatasetError", "EpisodeInfo", "list_episodes", "read_episode", "read_episode_info",

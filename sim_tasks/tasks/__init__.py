@@ -1,13 +1,15 @@
 """The task registry: name -> Task class."""
 
 from .aloha import Insertion, TransferCube
+from .building_blocks import BuildingBlocks
 
 TASKS = {
     "transfer_cube": TransferCube,
     "insertion": Insertion,
+    "building_blocks": BuildingBlocks,
 }
 
-__all__ = ["TASKS", "TransferCube", "Insertion", "make_task"]
+__all__ = ["TASKS", "BuildingBlocks", "TransferCube", "Insertion", "make_task"]
 
 
 def make_task(name: str):

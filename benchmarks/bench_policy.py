@@ -1,0 +1,159 @@
+"""Policy speed: training samples/s and inference latency per preset, with LeRobot's ACTPolicy side by side.
+
+LeRobot runs in its own environment (its modeling code needs only a few of its dependencies)::
+
+    python3.11 -m venv .venv-lerobot
+    .venv-lerobot/bin/pip install torch==2.14.1 torchvision==0.29.1
+    .venv-lerobot/bin/pip install --no-deps lerobot==0.4.4
+    .venv-lerobot/bin/pip install einops draccus huggingface_hub safetensors packaging jsonlines termcolor \
+        datasets python-dateutil pyyaml pillow av accelerate imageio diffusers pyserial deepdiff
+    .venv/bin/python benchmarks/bench_policy.py --lerobot-python .venv-lerobot/bin/python
+
+Same config on both sides: ACT's widths (512 / 8 heads / FFN 3200 / 4 encoder, 1 decoder layers,
+chunk 100, latent 32), one 120x160 camera, 14-D state and action, batch 8, AdamW, random init.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+
+import torch
+from _common import machine, table
+
+BATCH = 8
+
+
+def _time(fn, repeats: int, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def ours(preset: str, scale: str, image_size, repeats: int) -> dict:
+    from fewt_policy import make_policy
+
+    torch.manual_seed(0)
+    policy = make_policy(preset, scale, image_size=tuple(image_size))
+    cfg = policy.config
+    batch = {
+        "qpos": torch.randn(BATCH, cfg.state_dim),
+        "images": torch.rand(BATCH, 1, 3, *cfg.image_size),
+        "actions": torch.randn(BATCH, cfg.chunk_size, cfg.action_dim),
+        "is_pad": torch.zeros(BATCH, cfg.chunk_size, dtype=torch.bool),
+    }
+    if cfg.use_imu:
+        batch["imu"] = torch.randn(BATCH, cfg.imu_dim)
+    opt = torch.optim.AdamW(policy.parameter_groups(), lr=1e-5, weight_decay=1e-4)
+
+    def step():
+        loss, _ = policy(batch)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    policy.train()
+    t_step = _time(step, repeats)
+    policy.eval()
+    obs = {k: v[:1] for k, v in batch.items() if k not in ("actions", "is_pad")}
+    t_chunk = _time(lambda: policy.predict_action_chunk(obs), max(3, repeats))
+    policy.reset()
+    t_select = _time(lambda: policy.select_action(obs), 3 * cfg.chunk_size, warmup=0) * 1e3
+    return {"step_s": t_step, "samples_per_s": BATCH / t_step, "chunk_ms": t_chunk * 1e3, "select_ms": t_select}
+
+
+def lerobot(image_size, repeats: int) -> dict:
+    """Runs inside the LeRobot environment."""
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.act.modeling_act import ACTPolicy
+
+    torch.manual_seed(0)
+    h, w = image_size
+    cfg = ACTConfig(
+        input_features={"observation.state": PolicyFeature(FeatureType.STATE, (14,)),
+                        "observation.images.top": PolicyFeature(FeatureType.VISUAL, (3, h, w))},
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (14,))},
+        pretrained_backbone_weights=None,
+        device="cpu",
+    )
+    policy = ACTPolicy(cfg)
+    batch = {"observation.state": torch.randn(BATCH, 14), "observation.images.top": torch.rand(BATCH, 3, h, w),
+             "action": torch.randn(BATCH, 100, 14), "action_is_pad": torch.zeros(BATCH, 100, dtype=torch.bool)}
+    opt = torch.optim.AdamW(policy.get_optim_params(), lr=1e-5, weight_decay=1e-4)
+
+    def step():
+        loss, _ = policy.forward(batch)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    policy.train()
+    t_step = _time(step, repeats)
+    policy.eval()
+    obs = {k: v[:1] for k, v in batch.items() if not k.startswith("action")}
+    with torch.no_grad():
+        t_chunk = _time(lambda: policy.predict_action_chunk(obs), max(3, repeats))
+        policy.reset()
+        t_select = _time(lambda: policy.select_action(obs), 300, warmup=0) * 1e3
+    params = sum(p.numel() for p in policy.parameters() if p.requires_grad)
+    return {"step_s": t_step, "samples_per_s": BATCH / t_step, "chunk_ms": t_chunk * 1e3, "select_ms": t_select,
+            "params": params}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--presets", nargs="+", default=["act", "ema_act", "fe_ema_act", "ts_dwt_act", "fewt"])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--lerobot-python", default=None, help="python of an environment with lerobot installed")
+    parser.add_argument("--mode", default="ours", choices=["ours", "lerobot"], help=argparse.SUPPRESS)
+    parser.add_argument("--threads", type=int, default=0)
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.mode == "lerobot":
+        print(json.dumps(lerobot((120, 160), args.repeats)))
+        return
+
+    print(machine())
+    rows = []
+    lerobot_row = None
+    if args.lerobot_python:
+        res = subprocess.run([args.lerobot_python, __file__, "--mode", "lerobot", "--repeats", str(args.repeats),
+                              "--threads", str(torch.get_num_threads())], capture_output=True, text=True)
+        if res.returncode != 0:
+            print("LeRobot run failed:\n" + res.stderr[-2000:], file=sys.stderr)
+        else:
+            lerobot_row = json.loads(res.stdout.strip().splitlines()[-1])
+            rows.append(["LeRobot 0.4.4 ACTPolicy", "full width, 120x160", f"{lerobot_row['samples_per_s']:.2f}",
+                         f"{lerobot_row['step_s']:.2f}", f"{lerobot_row['chunk_ms']:.0f}",
+                         f"{lerobot_row['select_ms']:.1f}"])
+    ours_act = None
+    for preset in args.presets:
+        for scale, size, label in (("full", (120, 160), "full width, 120x160"), ("cpu", (120, 160), "cpu scale"),
+                                   ("full", (480, 640), "full width, 480x640")):
+            r = ours(preset, scale, size, args.repeats if size != (480, 640) else 1)
+            if preset == "act" and label == "full width, 120x160":
+                ours_act = r
+            rows.append([f"ours {preset}", label, f"{r['samples_per_s']:.2f}", f"{r['step_s']:.2f}",
+                         f"{r['chunk_ms']:.0f}", f"{r['select_ms']:.1f}"])
+    print()
+    print(table(["policy", "config", "train samples/s", "train step s (batch 8)", "chunk inference ms",
+                 "select_action ms (mean, chunk every 100)"], rows))
+    if lerobot_row and ours_act:
+        ratio = ours_act["samples_per_s"] / lerobot_row["samples_per_s"]
+        print(f"\nsame config (act, full width, 120x160): training throughput {ratio:.2f}x LeRobot's; "
+              f"chunk inference {ours_act['chunk_ms']:.0f} ms vs {lerobot_row['chunk_ms']:.0f} ms")
+
+
+if __name__ == "__main__":
+    main()
