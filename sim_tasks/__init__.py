@@ -19,6 +19,8 @@ ENVS: dict[str, tuple[str, int]] = {
     "TransferCube": ("transfer_cube", 400),
     "Insertion": ("insertion", 400),
     "BuildingBlocks": ("building_blocks", 400),
+    "DrawerStorage": ("drawer_storage", 400),
+    "StripTransfer": ("strip_transfer", 300),
 }
 
 __all__ = ["ENVS", "DatasetError", "EpisodeInfo", "list_episodes", "read_episode", "read_episode_info",

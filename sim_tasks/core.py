@@ -156,6 +156,10 @@ class Task(ABC):
     #: script: e.g. the hand-over grasp aims at where the cube really is, not where it should be).
     replan_at: tuple[int, ...] = ()
 
+    def replan_info(self, env: BimanualEnv) -> dict[str, np.ndarray]:
+        """Extra state for re-planning (e.g. body positions); merged into ``current``."""
+        return {}
+
     @abstractmethod
     def waypoints(
         self,

@@ -58,7 +58,7 @@ def plan_episode(task: Task, seed: int) -> EEPlan:
         for t in range(task.episode_len):
             if t in task.replan_at:
                 current = {"env_state": info["env_state"], "mocap_left": obs["mocap_left"],
-                           "mocap_right": obs["mocap_right"]}
+                           "mocap_right": obs["mocap_right"], **task.replan_info(env)}
                 left, right = task.waypoints(env_state, ee_left, ee_right, t, current)
             q = obs["qpos"].copy()
             q[6], q[13] = obs["gripper_ctrl"]

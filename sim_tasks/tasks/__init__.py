@@ -2,14 +2,18 @@
 
 from .aloha import Insertion, TransferCube
 from .building_blocks import BuildingBlocks
+from .drawer_storage import DrawerStorage
+from .strip_transfer import StripTransfer
 
 TASKS = {
     "transfer_cube": TransferCube,
     "insertion": Insertion,
     "building_blocks": BuildingBlocks,
+    "drawer_storage": DrawerStorage,
+    "strip_transfer": StripTransfer,
 }
 
-__all__ = ["TASKS", "BuildingBlocks", "TransferCube", "Insertion", "make_task"]
+__all__ = ["TASKS", "BuildingBlocks", "DrawerStorage", "StripTransfer", "TransferCube", "Insertion", "make_task"]
 
 
 def make_task(name: str):
