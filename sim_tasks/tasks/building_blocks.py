@@ -75,7 +75,7 @@ class BuildingBlocks(Task):
         return 0
 
     def waypoints(self, env_state, ee_left, ee_right, t=0, current=None):
-        base, a0, b0 = env_state[:3], env_state[7:10], env_state[14:17]
+        a0, b0 = env_state[7:10], env_state[14:17]
         pick_right = quat_mul(ee_right[3:], quat_axis_angle([0, 1, 0], -60))
         pick_left = quat_mul(ee_left[3:], quat_axis_angle([0, 1, 0], 60))
         right = [
