@@ -21,6 +21,7 @@ ENVS: dict[str, tuple[str, int]] = {
     "BuildingBlocks": ("building_blocks", 400),
     "DrawerStorage": ("drawer_storage", 400),
     "StripTransfer": ("strip_transfer", 300),
+    "LiftedCurtain": ("lifted_curtain", 350),
 }
 
 __all__ = ["ENVS", "DatasetError", "EpisodeInfo", "list_episodes", "read_episode", "read_episode_info",

@@ -3,6 +3,7 @@
 from .aloha import Insertion, TransferCube
 from .building_blocks import BuildingBlocks
 from .drawer_storage import DrawerStorage
+from .lifted_curtain import LiftedCurtain
 from .strip_transfer import StripTransfer
 
 TASKS = {
@@ -11,9 +12,11 @@ TASKS = {
     "building_blocks": BuildingBlocks,
     "drawer_storage": DrawerStorage,
     "strip_transfer": StripTransfer,
+    "lifted_curtain": LiftedCurtain,
 }
 
-__all__ = ["TASKS", "BuildingBlocks", "DrawerStorage", "StripTransfer", "TransferCube", "Insertion", "make_task"]
+__all__ = ["TASKS", "BuildingBlocks", "DrawerStorage", "Insertion", "LiftedCurtain", "StripTransfer", "TransferCube",
+           "make_task"]
 
 
 def make_task(name: str):

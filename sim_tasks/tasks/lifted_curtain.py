@@ -1,0 +1,143 @@
+"""LiftedCurtain (paper Table IV): lift a curtain, grasp the object behind it, place it.
+
+The curtain is a hinged stand-in for cloth: a light panel hanging from a bar on a damped hinge,
+with a knob at its lower edge. What the task needs from a curtain is captured: it hides the object
+from the left arm, it has to be lifted and held up for the left arm to reach under it, and it falls
+back when let go. (A MuJoCo flex cloth would add folding, which the task does not use, at several
+times the simulation cost.)
+
+Phases (stages): 1 lifted (the curtain swung up by more than 60 degrees), 2 grasp (the left gripper
+holds the object off the table), 3 place (the object rests on the target pad, released).
+Randomisation: object x in [0.0, 0.06], y in [0.45, 0.55]; curtain bar x in [-0.09, -0.07];
+target x in [-0.2, -0.14], y in [0.45, 0.55]. Episode length 350 (Table IV).
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from ..constants import LEFT_FINGER, TABLE
+from ..core import Task
+from ..geometry import quat_axis_angle, quat_mul
+from .aloha import _uniform_pose, _wp
+from .building_blocks import add_free_box
+
+__all__ = ["LiftedCurtain"]
+
+HALF = 0.02  # object half size
+BAR_Z = 0.24  # hinge height
+DROP = 0.21  # hinge to knob centre
+PAD = (0.04, 0.04)
+
+
+class LiftedCurtain(Task):
+    """The right arm lifts the curtain by its knob; the left arm takes the cube from behind it."""
+
+    name = "lifted_curtain"
+    episode_len = 350
+    stage_names = ("lifted", "grasp", "place")
+    object_joints = ("item_joint", "curtain_x", "curtain_hinge", "target_x", "target_y")
+    replan_at = (275,)
+
+    def add_objects(self, spec: mujoco.MjSpec) -> None:
+        add_free_box(spec, "item", HALF, [0.9, 0.1, 0.1, 1])
+        frame = spec.worldbody.add_body(name="curtain_frame", pos=[0, 0.5, 0])
+        frame.add_joint(name="curtain_x", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[1, 0, 0], damping=1e4, armature=10)
+        frame.mass, frame.ipos, frame.inertia, frame.explicitinertial = 2.0, [0, 0, 0], [0.1] * 3, True
+        grey = [0.6, 0.6, 0.65, 1]
+        frame.add_geom(name="curtain_bar", type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[0, -0.13, BAR_Z, 0, 0.13, BAR_Z],
+                       size=[0.008, 0, 0], rgba=grey, contype=0, conaffinity=0)
+        for y in (-0.13, 0.13):
+            frame.add_geom(name=f"curtain_post_{'l' if y < 0 else 'r'}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                           fromto=[0, y, 0.0, 0, y, BAR_Z], size=[0.008, 0, 0], rgba=grey)
+        spec.add_exclude(bodyname1="table", bodyname2="curtain_frame")
+        panel = frame.add_body(name="curtain", pos=[0, 0, BAR_Z])
+        panel.add_joint(name="curtain_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0],
+                        range=[-0.05, 2.2], limited=mujoco.mjtLimited.mjLIMITED_TRUE, damping=0.05)
+        panel.mass, panel.ipos, panel.inertia, panel.explicitinertial = 0.08, [0, 0, -DROP / 2], [4e-4] * 3, True
+        panel.add_geom(name="curtain_panel", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.003, 0.11, DROP / 2],
+                       pos=[0, 0, -DROP / 2], rgba=[0.55, 0.15, 0.5, 1])
+        panel.add_geom(name="curtain_knob", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.012, 0.02, 0.015],
+                       pos=[0.015, 0, -DROP], rgba=[0.9, 0.8, 0.2, 1], condim=4, solimp=[2, 1, 0.01, 0.5, 2],
+                       solref=[0.01, 1], friction=[1, 0.005, 0.0001])
+        pad = spec.worldbody.add_body(name="target", pos=[0, 0, 0.0005])
+        for axis, name in (([1, 0, 0], "target_x"), ([0, 1, 0], "target_y")):
+            pad.add_joint(name=name, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis, damping=1e4, armature=10)
+        pad.mass, pad.ipos, pad.inertia, pad.explicitinertial = 1.0, [0, 0, 0], [0.01] * 3, True
+        pad.add_geom(name="target_pad", type=mujoco.mjtGeom.mjGEOM_BOX, size=[*PAD, 0.0005],
+                     rgba=[0.2, 0.75, 0.3, 1], contype=0, conaffinity=0)
+
+    def sample_env_state(self, rng):
+        item = _uniform_pose(rng, (0.0, 0.06), (0.45, 0.55), z=HALF)
+        return np.concatenate([item, [rng.uniform(-0.09, -0.07), 0.0, rng.uniform(-0.2, -0.14),
+                                      rng.uniform(0.45, 0.55)]])
+
+    def _hinge(self, env) -> float:
+        return float(env.data.qpos[env.model.joint("curtain_hinge").qposadr[0]])
+
+    def stage(self, env) -> int:
+        item, pad = env.body_pos("item"), env.body_pos("target")
+        touch = env.touching
+        gripped = touch("item", LEFT_FINGER) or touch("item", "vx300s_left/10_right_gripper_finger")
+        on_pad = abs(item[0] - pad[0]) < PAD[0] and abs(item[1] - pad[1]) < PAD[1] and item[2] < HALF + 0.005
+        if on_pad and not gripped and touch("item", TABLE):
+            return 3
+        if gripped and not touch("item", TABLE) and item[2] > HALF + 0.02:
+            return 2
+        if self._hinge(env) > np.deg2rad(60):
+            return 1
+        return 0
+
+    def _knob(self, bar_x: float, angle: float) -> np.ndarray:
+        """World position of the knob with the curtain swung by ``angle`` (rad) about the bar."""
+        return np.array([bar_x + 0.015 * np.cos(angle) - DROP * np.sin(angle), 0.5,
+                         BAR_Z - DROP * np.cos(angle) - 0.015 * np.sin(angle)])
+
+    def waypoints(self, env_state, ee_left, ee_right, t=0, current=None):
+        item, bar_x = env_state[:3], env_state[7]
+        target = np.array([env_state[9], env_state[10], HALF])
+        pick_right = quat_mul(ee_right[3:], quat_axis_angle([0, 1, 0], -60))
+        pick_left = quat_mul(ee_left[3:], quat_axis_angle([0, 1, 0], 60))
+        right = [
+            _wp(0, ee_right[:3], ee_right[3:], 0),
+            _wp(60, self._knob(bar_x, 0) + [0.04, 0, 0.05], pick_right, 1),  # beside the knob
+            _wp(90, self._knob(bar_x, 0) + [0.005, 0, 0.012], pick_right, 1),
+            _wp(105, self._knob(bar_x, 0) + [0.005, 0, 0.012], pick_right, 0),  # grasp it
+        ]
+        # Swing the knob up along the curtain's arc, turning the gripper with it.
+        for i, deg in enumerate((25, 50, 70, 80), start=1):
+            a = np.deg2rad(deg)
+            quat = quat_mul(quat_axis_angle([0, 1, 0], deg), pick_right)
+            right.append(_wp(105 + 20 * i, self._knob(bar_x, a) + [0.005, 0, 0.012], quat, 0))
+        right.append(_wp(350, right[-1].xyz, right[-1].quat, 0))  # hold it up
+        left = [
+            _wp(0, ee_left[:3], ee_left[3:], 0),
+            _wp(150, ee_left[:3] + [0.05, 0, -0.1], ee_left[3:], 0),  # wait low
+            _wp(195, item + [0, 0, 0.08], pick_left, 1),  # under the lifted curtain, over the cube
+            _wp(230, item + [0, 0, 0.015], pick_left, 1),
+            _wp(250, item + [0, 0, 0.015], pick_left, 0),  # grasp
+            _wp(270, item + [0, 0, 0.08], pick_left, 0),  # lift
+        ]
+        if t < 275:
+            return left, right
+        # Re-planned with the cube in hand: put its centre on the pad's centre.
+        grip = current["env_state"][:3] - current["mocap_left"][:3]
+        drop = target + [0, 0, 0.006] - grip
+        left += [
+            _wp(300, drop + [0, 0, 0.06], pick_left, 0),  # over the pad
+            _wp(322, drop, pick_left, 0),
+            _wp(330, drop, pick_left, 1),  # release
+            _wp(350, drop + [0, 0, 0.06], pick_left, 1),
+        ]
+        return left, right
+        grip = current["env_state"][:3] - current["mocap_left"][:3]
+        drop = target + [0, 0, 0.008] - grip
+        left += [
+            _wp(270, item + [0, 0, 0.08], pick_left, 0),  # lift
+            _wp(300, drop + [0, 0, 0.06], pick_left, 0),  # over the pad
+            _wp(320, drop, pick_left, 0),
+            _wp(330, drop, pick_left, 1),  # release
+            _wp(350, drop + [0, 0, 0.06], pick_left, 1),
+        ]
+        return left, right
