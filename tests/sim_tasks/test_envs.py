@@ -121,3 +121,52 @@ def test_bad_arguments_raise():
     with pytest.raises(ValueError, match="non-finite"):
         env.step(np.full(14, np.nan))
     env.close()
+
+
+def _settle(env, env_state, steps=30):
+    obs, _ = env.reset(options={"env_state": env_state})
+    stages = []
+    for _ in range(steps):
+        obs, reward, *_ = env.step(obs["qpos"])
+        stages.append(reward)
+    return stages
+
+
+def test_new_tasks_stage_logic_on_constructed_states():
+    from sim_tasks.tasks.building_blocks import BASE_HALF, HALF
+    from sim_tasks.tasks.drawer_storage import T
+    from sim_tasks.tasks.lifted_curtain import LiftedCurtain
+    from sim_tasks.tasks.strip_transfer import N_SEG, SEG, THICK
+
+    ident = [1, 0, 0, 0]
+    # BuildingBlocks: a stacked tower is stage 3; blocks side by side on the table are stage 0.
+    env = BimanualEnv(make_task("building_blocks"), cameras=())
+    tower = np.array([0, 0.5, BASE_HALF, *ident, 0, 0.5, 2 * BASE_HALF + HALF, *ident,
+                      0, 0.5, 2 * BASE_HALF + 3 * HALF, *ident])
+    assert _settle(env, tower)[-1] == 3
+    apart = np.array([0, 0.5, BASE_HALF, *ident, 0.15, 0.5, HALF, *ident, -0.15, 0.5, HALF, *ident])
+    assert max(_settle(env, apart)) == 0
+    env.close()
+    # DrawerStorage: the cube resting on the drawer floor is stage 3; on the table beside it, 0.
+    env = BimanualEnv(make_task("drawer_storage"), cameras=())
+    inside = np.array([-0.1, 0.5, 2 * T + 0.02, *ident, -0.1, 0.5, 0.0])
+    assert _settle(env, inside)[-1] == 3
+    outside = np.array([0.1, 0.5, 0.02, *ident, -0.1, 0.5, 0.0])
+    assert max(_settle(env, outside)) == 0
+    env.close()
+    # StripTransfer: laid flat over the pad is stage 3, beside it 0.
+    task = make_task("strip_transfer")
+    env = BimanualEnv(task, cameras=())
+    flat = np.zeros(2 * (N_SEG - 1))
+    on_pad = np.concatenate([[-0.1 - (N_SEG - 1) * SEG, 0.5, THICK], ident, flat, [-0.1, 0.5]])
+    assert _settle(env, on_pad)[-1] == 3
+    off_pad = np.concatenate([[0.05, 0.5, THICK], ident, flat, [-0.1, 0.5]])
+    assert max(_settle(env, off_pad)) == 0
+    env.close()
+    # LiftedCurtain: the stage follows the curtain's hinge angle.
+    env = BimanualEnv(LiftedCurtain(), cameras=())
+    env.reset(options={"env_state": np.array([0.03, 0.5, 0.02, *ident, -0.08, 1.3, -0.17, 0.5])})
+    assert env.task.stage(env) == 1
+    env.reset(options={"env_state": np.array([0.03, 0.5, 0.02, *ident, -0.08, 0.2, -0.17, 0.5])})
+    assert env.task.stage(env) == 0
+    env.close()

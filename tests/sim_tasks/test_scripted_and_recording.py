@@ -12,7 +12,12 @@ from sim_tasks.tasks import make_task
 pytestmark = pytest.mark.mujoco
 
 
-@pytest.mark.parametrize("task_name, seeds", [("transfer_cube", [0, 1, 2, 4])])
+@pytest.mark.parametrize("task_name, seeds", [
+    ("transfer_cube", [0, 1, 2, 4]),
+    ("building_blocks", [0, 1]),
+    ("drawer_storage", [0, 1]),
+    ("strip_transfer", [0, 1]),
+])
 def test_scripted_policy_succeeds(task_name, seeds):
     task = make_task(task_name)
     for seed in seeds:
