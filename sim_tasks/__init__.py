@@ -22,6 +22,7 @@ ENVS: dict[str, tuple[str, int]] = {
     "DrawerStorage": ("drawer_storage", 400),
     "StripTransfer": ("strip_transfer", 300),
     "LiftedCurtain": ("lifted_curtain", 350),
+    "MobileTransferCube": ("mobile_transfer_cube", 500),
 }
 
 __all__ = ["ENVS", "DatasetError", "EpisodeInfo", "list_episodes", "read_episode", "read_episode_info",
@@ -30,10 +31,10 @@ __all__ = ["ENVS", "DatasetError", "EpisodeInfo", "list_episodes", "read_episode
 
 def make_env(task: str, ee: bool = False, **kwargs):
     """Build an environment directly (what the registered ids call)."""
-    from .core import BimanualEEEnv, BimanualEnv
+    from .core import env_for
     from .tasks import make_task
 
-    return (BimanualEEEnv if ee else BimanualEnv)(make_task(task), **kwargs)
+    return env_for(make_task(task), ee, **kwargs)
 
 
 def _register() -> None:
@@ -43,6 +44,8 @@ def _register() -> None:
         return
     for name, (task, length) in ENVS.items():
         for suffix, ee in (("", False), ("EE", True)):
+            if ee and name.startswith("Mobile"):
+                continue
             env_id = f"sim_tasks/{name}{suffix}-v0"
             if env_id not in gym.registry:
                 gym.register(env_id, entry_point="sim_tasks:make_env", kwargs={"task": task, "ee": ee},

@@ -11,11 +11,13 @@ new state, which is what the reward reads.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import functools
 import importlib
 import importlib.util
 import logging
+import weakref
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -40,7 +42,7 @@ from .constants import (
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["Task", "BimanualEnv", "BimanualEEEnv", "aloha_assets_dir", "Waypoint"]
+__all__ = ["Task", "BimanualEnv", "BimanualEEEnv", "aloha_assets_dir", "Waypoint", "env_for"]
 
 
 def aloha_assets_dir() -> Path:
@@ -92,6 +94,7 @@ class Task(ABC):
 
     name: str = ""
     episode_len: int = 400
+    mobile: bool = False  # a mobile base (16-D actions with base velocity, IMU observations)
     stage_names: tuple[str, ...] = ()
     joint_xml: str = "bimanual_viperx_transfer_cube.xml"
     ee_xml: str = "bimanual_viperx_end_effector_transfer_cube.xml"
@@ -184,6 +187,9 @@ class Task(ABC):
 # links' start positions) assume 0.1 m, the centre between the fingers; with 0.1347 m every grasp
 # lands about 3 cm too high and the scripted demos fail (tonyzhaozh/act#45, act-plus-plus#12). We
 # set the relative pose explicitly.
+_ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate", "left_finger",
+               "right_finger")
+
 _WELD_RELPOSE = {
     "vx300s_left/gripper_link": (-0.1, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0),
     "vx300s_right/gripper_link": (0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
@@ -204,6 +210,18 @@ def _fix_mocap_welds(spec: mujoco.MjSpec) -> None:
             data[3:10] = _WELD_RELPOSE[eq.name2]
             eq.data = data
             eq.solimp = _WELD_SOLIMP
+
+
+# Environments holding a renderer: closed at interpreter exit, before EGL is torn down (a renderer
+# released later, from __del__, prints an EGLError traceback).
+_LIVE_ENVS: weakref.WeakSet = weakref.WeakSet()
+
+
+@atexit.register
+def _close_renderers() -> None:
+    for env in list(_LIVE_ENVS):
+        with contextlib.suppress(Exception):
+            env.close()
 
 
 @functools.cache
@@ -278,6 +296,14 @@ class BimanualEnv(gym.Env):
         spec.visual.global_.offwidth = max(spec.visual.global_.offwidth, w)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
+        # The rig's 16 joints (per arm: 6 joints and 2 finger slides) and their actuators, found by
+        # name, so scenes that add joints before them (a mobile base) keep ACT's layout.
+        joints = [f"vx300s_{side}/{j}" for side in ("left", "right") for j in _ARM_JOINTS]
+        self._arm_qpos = np.array([self.model.joint(j).qposadr[0] for j in joints])
+        self._arm_dof = np.array([self.model.joint(j).dofadr[0] for j in joints])
+        by_joint = {self.model.actuator_trnid[i, 0]: i for i in range(self.model.nu)
+                    if self.model.actuator_trntype[i] == mujoco.mjtTrn.mjTRN_JOINT}
+        self._arm_ctrl = np.array([by_joint.get(self.model.joint(j).id, -1) for j in joints])
         self._geom_names = [self.model.geom(i).name for i in range(self.model.ngeom)]
         self._renderer: mujoco.Renderer | None = None
         self._max_stage_reached = 0
@@ -285,14 +311,13 @@ class BimanualEnv(gym.Env):
 
         n_action = 16 if self.ee else 14
         self.action_space = spaces.Box(-np.inf, np.inf, (n_action,), np.float64)
-        image_spaces = {c: spaces.Box(0, 255, (h, w, 3), np.uint8) for c in cameras}
-        self.observation_space = spaces.Dict(
-            {
-                "qpos": spaces.Box(-np.inf, np.inf, (14,), np.float64),
-                "qvel": spaces.Box(-np.inf, np.inf, (14,), np.float64),
-                "images": spaces.Dict(image_spaces),
-            }
-        )
+        obs_spaces = {
+            "qpos": spaces.Box(-np.inf, np.inf, (14,), np.float64),
+            "qvel": spaces.Box(-np.inf, np.inf, (14,), np.float64),
+        }
+        if cameras:  # without cameras there is no "images" entry (gymnasium rejects an empty Dict)
+            obs_spaces["images"] = spaces.Dict({c: spaces.Box(0, 255, (h, w, 3), np.uint8) for c in cameras})
+        self.observation_space = spaces.Dict(obs_spaces)
 
     # -- helpers ---------------------------------------------------------------------------------
 
@@ -312,13 +337,13 @@ class BimanualEnv(gym.Env):
         return self.data.xpos[self.model.body(name).id].copy()
 
     def qpos(self) -> np.ndarray:
-        q = self.data.qpos
+        q = self.data.qpos[self._arm_qpos]
         return np.concatenate(
             [q[0:6], [normalize_gripper_position(q[6])], q[8:14], [normalize_gripper_position(q[14])]]
         )
 
     def qvel(self) -> np.ndarray:
-        v = self.data.qvel
+        v = self.data.qvel[self._arm_dof]
         return np.concatenate(
             [v[0:6], [normalize_gripper_velocity(v[6])], v[8:14], [normalize_gripper_velocity(v[14])]]
         )
@@ -328,6 +353,7 @@ class BimanualEnv(gym.Env):
             _preload_triton()
             h, w = self.image_size
             self._renderer = mujoco.Renderer(self.model, height=h, width=w)
+            _LIVE_ENVS.add(self)
         return self._renderer
 
     def render_camera(self, camera: str) -> np.ndarray:
@@ -340,11 +366,10 @@ class BimanualEnv(gym.Env):
         return r.render().copy()
 
     def _obs(self) -> dict[str, Any]:
-        return {
-            "qpos": self.qpos(),
-            "qvel": self.qvel(),
-            "images": {c: self.render_camera(c) for c in self.cameras},
-        }
+        obs: dict[str, Any] = {"qpos": self.qpos(), "qvel": self.qvel()}
+        if self.cameras:
+            obs["images"] = {c: self.render_camera(c) for c in self.cameras}
+        return obs
 
     def _info(self) -> dict[str, Any]:
         return {
@@ -356,10 +381,10 @@ class BimanualEnv(gym.Env):
     # -- gymnasium API ---------------------------------------------------------------------------
 
     def _reset_robot(self) -> None:
-        self.data.qpos[:16] = START_ARM_POSE
-        self.data.qvel[:16] = 0
+        self.data.qpos[self._arm_qpos] = START_ARM_POSE
+        self.data.qvel[self._arm_dof] = 0
         if not self.ee:
-            self.data.ctrl[:16] = START_ARM_POSE
+            self.data.ctrl[self._arm_ctrl] = START_ARM_POSE
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start an episode; ``options={"env_state": array}`` sets the objects instead of sampling."""
@@ -380,7 +405,7 @@ class BimanualEnv(gym.Env):
         if action.shape != (14,):
             raise ValueError(f"action must have shape (14,); got {action.shape}")
         gl, gr = unnormalize_gripper_position(action[6]), unnormalize_gripper_position(action[13])
-        self.data.ctrl[:16] = np.concatenate([action[0:6], [gl, -gl], action[7:13], [gr, -gr]])
+        self.data.ctrl[self._arm_ctrl] = np.concatenate([action[0:6], [gl, -gl], action[7:13], [gr, -gr]])
 
     def _physics_step(self) -> None:
         for _ in range(N_SUBSTEPS):
@@ -450,3 +475,14 @@ class BimanualEEEnv(BimanualEnv):
         obs = super()._obs()
         obs.update(mocap_left=self.mocap_pose(0), mocap_right=self.mocap_pose(1), gripper_ctrl=self.gripper_ctrl())
         return obs
+
+
+def env_for(task: Task, ee: bool = False, **kwargs: Any) -> BimanualEnv:
+    """The environment class a task runs in (joint, end-effector, or mobile)."""
+    if task.mobile:
+        if ee:
+            raise ValueError(f"{task.name} has no end-effector variant")
+        from .tasks.mobile import MobileBimanualEnv
+
+        return MobileBimanualEnv(task, **kwargs)
+    return (BimanualEEEnv if ee else BimanualEnv)(task, **kwargs)

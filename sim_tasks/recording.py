@@ -116,7 +116,7 @@ def _record_seed(task_name: str, seed: int, out: str, cameras, image_size, compr
         return seed, False, ep.max_stage, ""
     staging = Path(out) / f".seed_{seed}.hdf5"
     data = {"qpos": ep.qpos, "qvel": ep.qvel, "action": ep.action, "images": ep.images,
-            "env_state": ep.env_state, "reward": ep.reward}
+            "env_state": ep.env_state, "reward": ep.reward, "imu": ep.imu}
     attrs = {"task": task_name, "seed": seed, "version": _version(), "max_stage": ep.max_stage,
              "cameras": ",".join(cameras)}
     write_episode(staging, data, attrs, compression)

@@ -14,7 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .core import BimanualEEEnv, BimanualEnv, Task, interpolate
+from .constants import DT
+from .core import BimanualEEEnv, Task, env_for, interpolate
+from .geometry import quat_mul, yaw_quat
 
 logger = logging.getLogger(__name__)
 
@@ -27,7 +29,7 @@ class EEPlan:
 
     seed: int
     env_state: np.ndarray  # (n,) initial object state
-    joint_actions: np.ndarray  # (T, 14)
+    joint_actions: np.ndarray  # (T, 14), or (T, 16) with the base velocity of a mobile task
     max_stage: int
 
 
@@ -45,13 +47,19 @@ class Episode:
     images: dict[str, np.ndarray]  # cam -> (T, H, W, 3) uint8
     max_stage: int
     success: bool
+    imu: np.ndarray | None = None  # (T, 6) for a mobile task
 
 
-def plan_episode(task: Task, seed: int) -> EEPlan:
-    """Step 1 and 2: the end-effector rollout and the joint actions it gives."""
+def plan_episode(task: Task, seed: int, env_state: np.ndarray | None = None) -> EEPlan:
+    """Step 1 and 2: the end-effector rollout and the joint actions it gives.
+
+    ``env_state`` sets the objects instead of sampling them from ``seed``.
+    """
+    if task.mobile:
+        return _plan_mobile(task, seed)
     env = BimanualEEEnv(task, cameras=(), terminate_on_success=False)
     try:
-        obs, info = env.reset(seed=seed)
+        obs, info = env.reset(seed=seed, options=None if env_state is None else {"env_state": env_state})
         env_state, ee_left, ee_right = info["env_state"], obs["mocap_left"], obs["mocap_right"]
         left, right = task.waypoints(env_state, ee_left, ee_right)
         joint = []
@@ -69,17 +77,55 @@ def plan_episode(task: Task, seed: int) -> EEPlan:
         env.close()
 
 
+def _plan_mobile(task: Task, seed: int) -> EEPlan:
+    """Drive the base to the table with a smooth velocity profile, then plan the arms as in the static task.
+
+    The arm motion is TransferCube's end-effector plan for the cube's pose relative to where the
+    base actually stopped, so a small stopping error does not spoil the grasp.
+    """
+    from .tasks.aloha import TransferCube
+
+    env = env_for(task, cameras=(), terminate_on_success=False)
+    try:
+        obs, info = env.reset(seed=seed)
+        env_state = info["env_state"]
+        hold = obs["qpos"].copy()
+        hold[6] = hold[13] = 0.0  # grippers commanded closed, as at the start of the static plan
+        duration = task.drive_steps * DT
+        v_max = 2 * task.start_offset / duration  # sin^2 profile: its integral is v_max * duration / 2
+        drive = []
+        for t in range(task.drive_steps):
+            v = v_max * np.sin(np.pi * (t + 0.5) / task.drive_steps) ** 2
+            action = np.concatenate([hold, [v, 0.0]])
+            drive.append(action)
+            obs, _, _, _, info = env.step(action)
+        x, y, yaw = info["base_pose"]
+        cube = info["env_state"]
+        c, s = np.cos(-yaw), np.sin(-yaw)
+        dx, dy = cube[0] - x, cube[1] - y
+        relative = np.concatenate([[c * dx - s * dy, s * dx + c * dy, cube[2]],
+                                   quat_mul(yaw_quat(np.degrees(-yaw)), cube[3:7])])
+    finally:
+        env.close()
+    arms = plan_episode(TransferCube(), seed, env_state=relative)
+    still = np.zeros((len(arms.joint_actions), 2))
+    actions = np.concatenate([np.asarray(drive), np.concatenate([arms.joint_actions, still], axis=1)])
+    return EEPlan(seed, env_state, actions, arms.max_stage)
+
+
 def replay_episode(task: Task, plan: EEPlan, cameras=("top",), image_size=(480, 640)) -> Episode:
     """Step 3: replay the joint actions and record what the joint-position environment shows."""
-    env = BimanualEnv(task, cameras=cameras, image_size=image_size, terminate_on_success=False)
+    env = env_for(task, cameras=cameras, image_size=image_size, terminate_on_success=False)
     try:
         obs, info = env.reset(options={"env_state": plan.env_state})
-        rec: dict[str, list] = {"qpos": [], "qvel": [], "env_state": [], "reward": []}
+        rec: dict[str, list] = {"qpos": [], "qvel": [], "env_state": [], "reward": [], "imu": []}
         images: dict[str, list] = {c: [] for c in cameras}
         for action in plan.joint_actions:
             rec["qpos"].append(obs["qpos"])
             rec["qvel"].append(obs["qvel"])
             rec["env_state"].append(info["env_state"])
+            if "imu" in obs:
+                rec["imu"].append(obs["imu"])
             for c in cameras:
                 images[c].append(obs["images"][c])
             obs, reward, _, _, info = env.step(action)
@@ -95,6 +141,7 @@ def replay_episode(task: Task, plan: EEPlan, cameras=("top",), image_size=(480, 
             images={c: np.asarray(v, dtype=np.uint8).reshape(-1, *image_size, 3) for c, v in images.items()},
             max_stage=info["stage"],
             success=bool(info["is_success"]),
+            imu=np.asarray(rec["imu"]) if rec["imu"] else None,
         )
     finally:
         env.close()

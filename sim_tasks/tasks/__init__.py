@@ -4,6 +4,7 @@ from .aloha import Insertion, TransferCube
 from .building_blocks import BuildingBlocks
 from .drawer_storage import DrawerStorage
 from .lifted_curtain import LiftedCurtain
+from .mobile import MobileTransferCube
 from .strip_transfer import StripTransfer
 
 TASKS = {
@@ -13,10 +14,20 @@ TASKS = {
     "drawer_storage": DrawerStorage,
     "strip_transfer": StripTransfer,
     "lifted_curtain": LiftedCurtain,
+    "mobile_transfer_cube": MobileTransferCube,
 }
 
-__all__ = ["TASKS", "BuildingBlocks", "DrawerStorage", "Insertion", "LiftedCurtain", "StripTransfer", "TransferCube",
-           "make_task"]
+__all__ = [
+    "TASKS",
+    "BuildingBlocks",
+    "DrawerStorage",
+    "Insertion",
+    "LiftedCurtain",
+    "MobileTransferCube",
+    "StripTransfer",
+    "TransferCube",
+    "make_task",
+]
 
 
 def make_task(name: str):

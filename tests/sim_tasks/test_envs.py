@@ -16,7 +16,8 @@ pytestmark = pytest.mark.mujoco
 def test_registry_matches_tasks():
     for name, (task, length) in sim_tasks.ENVS.items():
         assert make_task(task).episode_len == length
-        assert f"sim_tasks/{name}-v0" in gym.registry and f"sim_tasks/{name}EE-v0" in gym.registry
+        assert f"sim_tasks/{name}-v0" in gym.registry
+        assert (f"sim_tasks/{name}EE-v0" in gym.registry) != make_task(task).mobile
     assert {t for t, _ in sim_tasks.ENVS.values()} == set(TASKS)
 
 
@@ -35,7 +36,8 @@ def test_every_task_resets_steps_and_renders(name):
     assert obs["images"]["top"].shape == (60, 80, 3) and obs["images"]["top"].dtype == np.uint8
     assert obs["images"]["top"].std() > 0  # not blank
     np.testing.assert_allclose(obs["qpos"][:6], START_ARM_POSE[:6])
-    obs, reward, terminated, truncated, info = env.step(obs["qpos"])
+    action = np.concatenate([obs["qpos"], np.zeros(env.action_space.shape[0] - 14)])
+    obs, reward, terminated, truncated, info = env.step(action)
     assert {"stage", "is_success", "env_state"} <= set(info) and reward == 0
     assert env.spec.max_episode_steps == sim_tasks.ENVS[name][1]
     env.close()
@@ -45,7 +47,7 @@ def test_no_cameras_means_no_renderer():
     env = BimanualEnv(make_task("transfer_cube"), cameras=())
     obs, _ = env.reset(seed=0)
     env.step(obs["qpos"])
-    assert obs["images"] == {} and env._renderer is None
+    assert "images" not in obs and env._renderer is None
     env.close()
 
 
@@ -169,4 +171,20 @@ def test_new_tasks_stage_logic_on_constructed_states():
     assert env.task.stage(env) == 1
     env.reset(options={"env_state": np.array([0.03, 0.5, 0.02, *ident, -0.08, 0.2, -0.17, 0.5])})
     assert env.task.stage(env) == 0
+    env.close()
+
+
+def test_mobile_base_drives_and_reports_imu():
+    env = gym.make("sim_tasks/MobileTransferCube-v0", cameras=(), image_size=(60, 80)).unwrapped
+    obs, info = env.reset(seed=0)
+    assert obs["imu"].shape == (6,) and env.action_space.shape == (16,)
+    np.testing.assert_allclose(info["base_pose"], [0, -0.3, 0], atol=1e-9)
+    np.testing.assert_allclose(obs["imu"][3:], [0, 0, 9.81], atol=0.05)  # at rest: gravity only
+    action = np.concatenate([obs["qpos"], [0.2, 0.0]])
+    for _ in range(25):
+        obs, *_, info = env.step(action)
+    assert info["base_pose"][1] > -0.3 + 0.05  # it drove forward
+    assert obs["imu"][1] == pytest.approx(0.2, abs=0.02)  # the velocimeter reads the commanded speed
+    with pytest.raises(ValueError, match=r"shape \(16,\)"):
+        env.step(np.zeros(14))
     env.close()

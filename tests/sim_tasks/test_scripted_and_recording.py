@@ -17,6 +17,7 @@ pytestmark = pytest.mark.mujoco
     ("building_blocks", [0, 1]),
     ("drawer_storage", [0, 1]),
     ("strip_transfer", [0, 1]),
+    ("mobile_transfer_cube", [0]),
 ])
 def test_scripted_policy_succeeds(task_name, seeds):
     task = make_task(task_name)
