@@ -70,13 +70,14 @@ class QuickstartPlan:
 def plan(budget_minutes: float) -> QuickstartPlan:
     """Stage sizes for a budget, from measured costs on a 2-core CPU at 120x160.
 
-    About 10 s per recorded episode and worker, 0.6-0.9 s per training step at batch 8, 5-6 s per
-    evaluation rollout; a 30-minute budget gives 12 episodes, 2 x 600 steps and 2 x 10 rollouts.
+    Measured: about 5 s per recorded episode with 2 workers, 0.58 s per training step at batch 8
+    (``cpu`` scale), 5 s per evaluation rollout; a 30-minute budget gives 12 episodes,
+    2 x 1050 steps (about 20 minutes) and 2 x 10 rollouts.
     """
     b = budget_minutes
     return QuickstartPlan(
         episodes=int(min(50, max(2, round(0.4 * b)))),
-        steps=int(max(10, round(20 * b))),
+        steps=int(max(10, round(35 * b))),
         eval_episodes=int(min(50, max(2, round(b / 3)))),
         batch_size=8 if b >= 5 else 4,
     )
