@@ -138,7 +138,8 @@ def _cmd_gradcam(args: argparse.Namespace) -> int:
         obs["imu"] = sample["imu"][None]
     names = args.names or [c.split("/")[-2] if "/" in c else c for c in args.ckpt]
     target = int(args.target) if args.target.isdigit() else args.target
-    out = gradcam_panel(list(zip(names, policies)), obs, args.out, cfg.cameras.index(args.camera), target)
+    out = gradcam_panel(list(zip(names, policies)), obs, args.out, cfg.cameras.index(args.camera), target,
+                        method=args.method)
     print(out)
     return 0
 
@@ -250,6 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frame", type=int, default=0)
     p.add_argument("--camera", default="top")
     p.add_argument("--target", default="first_action", help="'first_action' or a joint index")
+    p.add_argument("--method", default="gradcam", choices=["gradcam", "layercam", "hirescam"])
     p.add_argument("--out", default="gradcam.png")
     p.set_defaults(func=_cmd_gradcam)
 

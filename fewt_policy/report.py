@@ -31,7 +31,7 @@ def write_report(out: Path, cfg: Any, plan: Any) -> dict[str, Any]:
     import markdown
 
     from .analysis.flops_table import format_cost_table, policy_costs
-    from .analysis.gradcam import gradcam_panel
+    from .analysis.gradcam import gradcam_maps, gradcam_panel
     from .analysis.plots import alpha_history, plot_alpha, plot_training_curves
     from .dataset import EpisodeDataset, list_episodes
     from .evaluate import format_result
@@ -50,8 +50,15 @@ def write_report(out: Path, cfg: Any, plan: Any) -> dict[str, Any]:
     frame = 100
     sample = EpisodeDataset([episode], policies["fewt"].config)[(0, frame)]
     obs = {"qpos": sample["qpos"][None], "images": sample["images"][None]}
-    cam = gradcam_panel([(p.upper(), policies[p]) for p in PRESETS], obs, fig / "gradcam.png",
-                        title=f"Grad-CAM of the first predicted action, {Path(episode).name} frame {frame}, top camera")
+    blank = [p for p in PRESETS if gradcam_maps(policies[p], obs).max() <= 0]
+    method = "layercam" if blank else "gradcam"
+    cam_note = (f"Grad-CAM gave no positive evidence for {', '.join(blank)} on this frame (an all-zero map: no "
+                "channel's mean gradient raises the target), so the panel shows LayerCAM (pytorch-grad-cam), "
+                "which weighs each activation by its own positive gradient." if blank else
+                "Grad-CAM (pytorch-grad-cam) of the L2 norm of the first predicted action, at the backbone's layer4.")
+    label = "LayerCAM" if blank else "Grad-CAM"
+    cam = gradcam_panel([(p.upper(), policies[p]) for p in PRESETS], obs, fig / "gradcam.png", method=method,
+                        title=f"{label} of the first predicted action, {Path(episode).name} frame {frame}, top camera")
     cpu_costs = format_cost_table(policy_costs(list(PRESETS), IMAGE_SIZE, "cpu"), IMAGE_SIZE)
     full_costs = format_cost_table(policy_costs(list(PRESETS), (480, 640), "full"), (480, 640))
 
@@ -67,7 +74,8 @@ def write_report(out: Path, cfg: Any, plan: Any) -> dict[str, Any]:
     )
     gifs = "\n".join(f"![{p} rollout]({_rel(v, out)})" for p in PRESETS for v in results[p]["videos"]
                      if v.endswith(".gif"))
-    steps = plan.steps
+    trained = {p: json.loads((out / "stages" / f"train_{p}.json").read_text()) for p in PRESETS}
+    steps = trained[PRESETS[0]]["step"]  # what the runs did (a resumed run may predate a new plan)
     md = f"""# FEWT quickstart report: {cfg.task}
 
 ACT and FEWT trained from the same scripted demonstrations with the same seed and number of steps,
@@ -100,6 +108,8 @@ commands are at the end.
 ![alpha]({_rel(alpha, out)})
 
 ## Grad-CAM (Fig. 3)
+
+{cam_note}
 
 ![grad-cam]({_rel(cam, out)})
 

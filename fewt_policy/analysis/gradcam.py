@@ -53,22 +53,38 @@ def _target(kind: str | int, action_dim: int):
     raise ValueError(f"target must be 'first_action' or a joint index; got {kind!r}")
 
 
-def gradcam_maps(policy: FEWTPolicy, obs: dict[str, torch.Tensor], camera: int = 0,
-                 target: str | int = "first_action", layer: nn.Module | None = None) -> np.ndarray:
-    """Grad-CAM map ``(H, W)`` in [0, 1] of ``target`` for camera ``camera`` of a single observation."""
-    from pytorch_grad_cam import GradCAM
+METHODS = ("gradcam", "layercam", "hirescam")
 
+
+def _cam_class(method: str):
+    import pytorch_grad_cam as pgc
+
+    classes = {"gradcam": pgc.GradCAM, "layercam": pgc.LayerCAM, "hirescam": pgc.HiResCAM}
+    if method not in classes:
+        raise ValueError(f"unknown CAM method {method!r}; choose from {METHODS}")
+    return classes[method]
+
+
+def gradcam_maps(policy: FEWTPolicy, obs: dict[str, torch.Tensor], camera: int = 0,
+                 target: str | int = "first_action", layer: nn.Module | None = None,
+                 method: str = "gradcam") -> np.ndarray:
+    """CAM ``(H, W)`` in [0, 1] of ``target`` for camera ``camera`` of a single observation.
+
+    An all-zero Grad-CAM map is a real outcome (no channel's average gradient raises the target);
+    ``method="layercam"`` weighs activations by their positive gradients element-wise instead.
+    """
     policy.eval()
     wrapper = PolicyCAM(policy, obs, camera)
     layer = layer or default_target_layer(policy)
     image = obs[IMAGES][:, camera].float()
-    with GradCAM(model=wrapper, target_layers=[layer]) as cam:
+    with _cam_class(method)(model=wrapper, target_layers=[layer]) as cam:
         maps = cam(input_tensor=image, targets=[_target(target, policy.config.action_dim)])
     return maps[0]
 
 
 def gradcam_panel(policies: Sequence[tuple[str, FEWTPolicy]], obs: dict[str, torch.Tensor], out: str | os.PathLike,
-                  camera: int = 0, target: str | int = "first_action", title: str | None = None) -> Path:
+                  camera: int = 0, target: str | int = "first_action", title: str | None = None,
+                  method: str = "gradcam") -> Path:
     """Side-by-side panel (paper Fig. 3): the frame, then each policy's heat map over it. Writes a PNG."""
     import matplotlib
 
@@ -81,17 +97,18 @@ def gradcam_panel(policies: Sequence[tuple[str, FEWTPolicy]], obs: dict[str, tor
     axes[0].imshow(frame)
     axes[0].set_title("camera frame")
     for ax, (name, policy) in zip(axes[1:], policies):
-        heat = gradcam_maps(policy, obs, camera, target)
+        heat = gradcam_maps(policy, obs, camera, target, method=method)
         ax.imshow(frame)
         im = ax.imshow(heat, cmap="jet", alpha=0.45, vmin=0, vmax=1)
-        ax.set_title(f"{name}: Grad-CAM" + (" (no positive evidence)" if heat.max() <= 0 else ""))
+        label = {"gradcam": "Grad-CAM", "layercam": "LayerCAM", "hirescam": "HiResCAM"}[method]
+        ax.set_title(f"{name}: {label}" + (" (no positive evidence)" if heat.max() <= 0 else ""))
     for ax in axes:
         ax.set_xticks([])
         ax.set_yticks([])
     cbar = fig.colorbar(im, ax=list(axes), fraction=0.025, pad=0.02)
     cbar.set_label("relevance (normalised)")
     what = "first predicted action (L2 norm)" if target == "first_action" else f"joint {target} of the first action"
-    fig.suptitle(title or f"Grad-CAM of the {what}, backbone layer4")
+    fig.suptitle(title or f"{method} of the {what}, backbone layer4")
     from .plots import _save
 
     return _save(fig, out)
