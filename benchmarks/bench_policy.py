@@ -65,7 +65,7 @@ def ours(preset: str, scale: str, image_size, repeats: int) -> dict:
     t_step = _time(step, repeats)
     policy.eval()
     obs = {k: v[:1] for k, v in batch.items() if k not in ("actions", "is_pad")}
-    t_chunk = _time(lambda: policy.predict_action_chunk(obs), max(3, repeats))
+    t_chunk = _time(lambda: policy.predict_action_chunk(obs), max(5, repeats), warmup=3)
     policy.reset()
     t_select = _time(lambda: policy.select_action(obs), 3 * cfg.chunk_size, warmup=0) * 1e3
     return {"step_s": t_step, "samples_per_s": BATCH / t_step, "chunk_ms": t_chunk * 1e3, "select_ms": t_select}
@@ -102,7 +102,7 @@ def lerobot(image_size, repeats: int) -> dict:
     policy.eval()
     obs = {k: v[:1] for k, v in batch.items() if not k.startswith("action")}
     with torch.no_grad():
-        t_chunk = _time(lambda: policy.predict_action_chunk(obs), max(3, repeats))
+        t_chunk = _time(lambda: policy.predict_action_chunk(obs), max(5, repeats), warmup=3)
         policy.reset()
         t_select = _time(lambda: policy.select_action(obs), 300, warmup=0) * 1e3
     params = sum(p.numel() for p in policy.parameters() if p.requires_grad)
@@ -117,6 +117,7 @@ def main() -> None:
     parser.add_argument("--lerobot-python", default=None, help="python of an environment with lerobot installed")
     parser.add_argument("--mode", default="ours", choices=["ours", "lerobot"], help=argparse.SUPPRESS)
     parser.add_argument("--threads", type=int, default=0)
+    parser.add_argument("--sizes", default="all", choices=["all", "cpu"], help="'cpu': skip the 480x640 rows")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -139,8 +140,9 @@ def main() -> None:
                          f"{lerobot_row['select_ms']:.1f}"])
     ours_act = None
     for preset in args.presets:
-        for scale, size, label in (("full", (120, 160), "full width, 120x160"), ("cpu", (120, 160), "cpu scale"),
-                                   ("full", (480, 640), "full width, 480x640")):
+        configs = [("full", (120, 160), "full width, 120x160"), ("cpu", (120, 160), "cpu scale"),
+                   ("full", (480, 640), "full width, 480x640")]
+        for scale, size, label in configs[:2] if args.sizes == "cpu" else configs:
             r = ours(preset, scale, size, args.repeats if size != (480, 640) else 1)
             if preset == "act" and label == "full width, 120x160":
                 ours_act = r
@@ -148,7 +150,7 @@ def main() -> None:
                          f"{r['chunk_ms']:.0f}", f"{r['select_ms']:.1f}"])
     print()
     print(table(["policy", "config", "train samples/s", "train step s (batch 8)", "chunk inference ms",
-                 "select_action ms (mean, chunk every 100)"], rows))
+                 "select_action ms (median; a chunk every 100 calls)"], rows))
     if lerobot_row and ours_act:
         ratio = ours_act["samples_per_s"] / lerobot_row["samples_per_s"]
         print(f"\nsame config (act, full width, 120x160): training throughput {ratio:.2f}x LeRobot's; "

@@ -282,6 +282,25 @@ def _outer_kernels(f_h: np.ndarray, f_w: np.ndarray, g_h: np.ndarray, g_w: np.nd
     return np.stack([np.outer(f_h, f_w), np.outer(g_h, f_w), np.outer(f_h, g_w), np.outer(g_h, g_w)])[:, None]
 
 
+@functools.lru_cache(maxsize=256)
+def _band_kernels(name: str, inverse: bool, dtype: torch.dtype, device: torch.device, channels: int) -> torch.Tensor:
+    """The (cA, cH, cV, cD) kernels repeated per channel, ``(4C, 1, F, F)``; cached (they are constants)."""
+    dec_lo, dec_hi, rec_lo, rec_hi = _filters(name)
+    if inverse:
+        k = _outer_kernels(rec_lo, rec_lo, rec_hi, rec_hi)
+    else:
+        lo, hi = dec_lo[::-1], dec_hi[::-1]
+        k = _outer_kernels(lo, lo, hi, hi)
+    return torch.as_tensor(np.ascontiguousarray(k), dtype=dtype, device=device).repeat(channels, 1, 1, 1)
+
+
+def _kernels(name: str, inverse: bool, like: torch.Tensor, channels: int) -> torch.Tensor:
+    # Note: never cache while tracing (torch.compile / torch.export): the cache would keep fake tensors.
+    if torch.compiler.is_compiling():
+        return _band_kernels.__wrapped__(name, inverse, like.dtype, like.device, channels)
+    return _band_kernels(name, inverse, like.dtype, like.device, channels)
+
+
 def _dwt2_stacked(x: torch.Tensor, name: str, mode: str) -> torch.Tensor:
     """One-level 2-D DWT of ``(..., H, W)`` into stacked bands ``(..., 4, H', W')``."""
     h, w = x.shape[-2:]
@@ -293,10 +312,8 @@ def _dwt2_stacked(x: torch.Tensor, name: str, mode: str) -> torch.Tensor:
     if _is_haar(name) and torch.compiler.is_compiling():
         y = _haar_dwt2_arith(flat)  # (N, C, 4, H', W')
     else:
-        dec_lo, dec_hi, _, _ = _filters(name)
-        lo, hi = dec_lo[::-1], dec_hi[::-1]
         channels = flat.shape[1]
-        kernels = _tensor(_outer_kernels(lo, lo, hi, hi), flat).repeat(channels, 1, 1, 1)  # (4C, 1, F, F)
+        kernels = _kernels(name, False, flat, channels)  # (4C, 1, F, F)
         y = F.conv2d(flat, kernels, stride=2, groups=channels)  # (N, 4C, H', W')
     return y.reshape(lead + (4, oh, ow))
 
@@ -324,7 +341,7 @@ def _idwt2_stacked(y: torch.Tensor, name: str, mode: str) -> torch.Tensor:
     flat = y.reshape((-1, 4 * channels, h, w))  # (N, 4C, H', W')
     _, _, rec_lo, rec_hi = _filters(name)
     flen = len(rec_lo)
-    kernels = _tensor(_outer_kernels(rec_lo, rec_lo, rec_hi, rec_hi), flat).repeat(channels, 1, 1, 1)
+    kernels = _kernels(name, True, flat, channels)
     full = F.conv_transpose2d(flat, kernels, stride=2, groups=channels)  # (N, C, 2H' + F - 2, 2W' + F - 2)
     rec = _crop_rec(_crop_rec(full, -2, h, flen, mode), -1, w, flen, mode)
     return rec.reshape(lead + tuple(rec.shape[-2:]))
