@@ -2,8 +2,8 @@
 
 Phases (stages): 1 grasp (the right gripper holds the first block off the table), 2 place (the
 first block rests on the base, released), 3 place (the second block rests on the first, released).
-Randomisation: base x in [-0.04, 0.04], y in [0.45, 0.55]; first block x in [0.1, 0.2]; second
-block x in [-0.2, -0.1]; both y in [0.4, 0.6]. Episode length 400 (Table IV).
+Randomisation: base x in [-0.02, 0.02], y in [0.45, 0.55]; first block x in [0.08, 0.16]; second
+block x in [-0.16, -0.08]; both y in [0.4, 0.6] (the blocks never start touching the base). Episode length 400 (Table IV).
 """
 
 from __future__ import annotations
@@ -54,9 +54,9 @@ class BuildingBlocks(Task):
         add_free_box(spec, "block_b", HALF, [0.1, 0.2, 0.9, 1])
 
     def sample_env_state(self, rng):
-        base = _uniform_pose(rng, (-0.04, 0.04), (0.45, 0.55), z=BASE_HALF)
-        a = _uniform_pose(rng, (0.1, 0.2), (0.4, 0.6), z=HALF)
-        b = _uniform_pose(rng, (-0.2, -0.1), (0.4, 0.6), z=HALF)
+        base = _uniform_pose(rng, (-0.02, 0.02), (0.45, 0.55), z=BASE_HALF)
+        a = _uniform_pose(rng, (0.08, 0.16), (0.4, 0.6), z=HALF)
+        b = _uniform_pose(rng, (-0.16, -0.08), (0.4, 0.6), z=HALF)
         return np.concatenate([base, a, b])
 
     def stage(self, env) -> int:

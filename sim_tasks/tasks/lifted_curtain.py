@@ -6,9 +6,9 @@ from the left arm, it has to be lifted and held up for the left arm to reach und
 back when let go. (A MuJoCo flex cloth would add folding, which the task does not use, at several
 times the simulation cost.)
 
-Phases (stages): 1 lifted (the curtain swung up by more than 60 degrees), 2 grasp (the left gripper
+Phases (stages): 1 lifted (the curtain swung up, over the object, by more than 50 degrees), 2 grasp (the left gripper
 holds the object off the table), 3 place (the object rests on the target pad, released).
-Randomisation: object x in [0.0, 0.06], y in [0.45, 0.55]; curtain bar x in [-0.09, -0.07];
+Randomisation: object x in [0.09, 0.14], y in [0.45, 0.55]; curtain bar x in [-0.09, -0.07];
 target x in [-0.2, -0.14], y in [0.45, 0.55]. Episode length 350 (Table IV).
 """
 
@@ -54,7 +54,7 @@ class LiftedCurtain(Task):
         spec.add_exclude(bodyname1="table", bodyname2="curtain_frame")
         panel = frame.add_body(name="curtain", pos=[0, 0, BAR_Z])
         panel.add_joint(name="curtain_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0],
-                        range=[-0.05, 2.2], limited=mujoco.mjtLimited.mjLIMITED_TRUE, damping=0.05)
+                        range=[-2.2, 0.05], limited=mujoco.mjtLimited.mjLIMITED_TRUE, damping=0.05)
         panel.mass, panel.ipos, panel.inertia, panel.explicitinertial = 0.08, [0, 0, -DROP / 2], [4e-4] * 3, True
         panel.add_geom(name="curtain_panel", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.003, 0.11, DROP / 2],
                        pos=[0, 0, -DROP / 2], rgba=[0.55, 0.15, 0.5, 1])
@@ -69,7 +69,7 @@ class LiftedCurtain(Task):
                      rgba=[0.2, 0.75, 0.3, 1], contype=0, conaffinity=0)
 
     def sample_env_state(self, rng):
-        item = _uniform_pose(rng, (0.0, 0.06), (0.45, 0.55), z=HALF)
+        item = _uniform_pose(rng, (0.09, 0.14), (0.45, 0.55), z=HALF)
         return np.concatenate([item, [rng.uniform(-0.09, -0.07), 0.0, rng.uniform(-0.2, -0.14),
                                       rng.uniform(0.45, 0.55)]])
 
@@ -85,7 +85,7 @@ class LiftedCurtain(Task):
             return 3
         if gripped and not touch("item", TABLE) and item[2] > HALF + 0.02:
             return 2
-        if self._hinge(env) > np.deg2rad(60):
+        if -self._hinge(env) > np.deg2rad(50):
             return 1
         return 0
 
@@ -106,7 +106,8 @@ class LiftedCurtain(Task):
             _wp(105, self._knob(bar_x, 0) + [0.005, 0, 0.012], pick_right, 0),  # grasp it
         ]
         # Swing the knob up along the curtain's arc, turning the gripper with it.
-        for i, deg in enumerate((25, 50, 70, 80), start=1):
+        # It swings towards the right arm, over the cube, so neither arm has to reach under the other.
+        for i, deg in enumerate((-20, -40, -58, -70), start=1):
             a = np.deg2rad(deg)
             quat = quat_mul(quat_axis_angle([0, 1, 0], deg), pick_right)
             right.append(_wp(105 + 20 * i, self._knob(bar_x, a) + [0.005, 0, 0.012], quat, 0))

@@ -167,9 +167,9 @@ def test_new_tasks_stage_logic_on_constructed_states():
     env.close()
     # LiftedCurtain: the stage follows the curtain's hinge angle.
     env = BimanualEnv(LiftedCurtain(), cameras=())
-    env.reset(options={"env_state": np.array([0.03, 0.5, 0.02, *ident, -0.08, 1.3, -0.17, 0.5])})
+    env.reset(options={"env_state": np.array([0.03, 0.5, 0.02, *ident, -0.08, -1.3, -0.17, 0.5])})
     assert env.task.stage(env) == 1
-    env.reset(options={"env_state": np.array([0.03, 0.5, 0.02, *ident, -0.08, 0.2, -0.17, 0.5])})
+    env.reset(options={"env_state": np.array([0.03, 0.5, 0.02, *ident, -0.08, -0.2, -0.17, 0.5])})
     assert env.task.stage(env) == 0
     env.close()
 
