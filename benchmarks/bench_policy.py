@@ -71,6 +71,26 @@ def ours(preset: str, scale: str, image_size, repeats: int) -> dict:
     return {"step_s": t_step, "samples_per_s": BATCH / t_step, "chunk_ms": t_chunk * 1e3, "select_ms": t_select}
 
 
+def loader(data_dir: str, image_size, workers: int, batches: int = 20) -> dict:
+    """Batches/s of the training loader (random chunks of recorded episodes, as training samples them)."""
+    from torch.utils.data import DataLoader
+
+    from fewt_policy import make_config
+    from fewt_policy.dataset import ChunkSampler, EpisodeDataset, list_episodes
+    from fewt_policy.train import _collate
+
+    cfg = make_config("act", "full", image_size=tuple(image_size))
+    ds = EpisodeDataset(list_episodes(data_dir), cfg)
+    sampler = ChunkSampler(ds.lengths, BATCH, seed=0, num_steps=batches + 2)
+    it = iter(DataLoader(ds, batch_size=BATCH, sampler=sampler, num_workers=workers, collate_fn=_collate))
+    next(it), next(it)  # worker start-up
+    t0 = time.perf_counter()
+    for _ in range(batches):
+        next(it)
+    dt = (time.perf_counter() - t0) / batches
+    return {"batch_s": dt, "samples_per_s": BATCH / dt, "episode_shape": ds.infos[0].image_shape}
+
+
 def lerobot(image_size, repeats: int) -> dict:
     """Runs inside the LeRobot environment."""
     from lerobot.configs.types import FeatureType, PolicyFeature
@@ -118,6 +138,8 @@ def main() -> None:
     parser.add_argument("--mode", default="ours", choices=["ours", "lerobot"], help=argparse.SUPPRESS)
     parser.add_argument("--threads", type=int, default=0)
     parser.add_argument("--sizes", default="all", choices=["all", "cpu"], help="'cpu': skip the 480x640 rows")
+    parser.add_argument("--data", nargs="*", default=[], help="recorded datasets for the loader rows")
+    parser.add_argument("--loader-only", action="store_true")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -126,6 +148,17 @@ def main() -> None:
         return
 
     print(machine())
+    if args.data:
+        lrows = []
+        for d in args.data:
+            for workers in (0, 2):
+                r = loader(d, (120, 160), workers)
+                lrows.append([d, "x".join(map(str, r["episode_shape"])), "120x160", str(workers),
+                              f"{r['samples_per_s']:.0f}", f"{1e3 * r['batch_s']:.0f}"])
+        print()
+        print(table(["dataset", "stored frames", "policy input", "workers", "samples/s", "ms per batch of 8"], lrows))
+        if args.loader_only:
+            return
     rows = []
     lerobot_row = None
     if args.lerobot_python:

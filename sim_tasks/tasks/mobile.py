@@ -47,6 +47,7 @@ class MobileTransferCube(TransferCube):
         rig.delete(rig.body("box"))
         for key in list(rig.keys):
             rig.delete(key)
+        rig.compile()  # resolves the rig's own keyframe bookkeeping before it is attached
         spec = mujoco.MjSpec()
         spec.visual.global_.offwidth, spec.visual.global_.offheight = 640, 480
         spec.visual.quality.shadowsize = 4096

@@ -286,3 +286,9 @@ def test_eval_rollouts_write_a_table_iii_result(tmp_path):
     assert "| Touched |" in format_result(result)
     lo, hi = wilson_interval(45, 50)
     assert lo < 0.9 < hi and 0.78 < lo < 0.79  # closed form: 0.786 .. 0.957
+
+
+def test_bf16_autocast_training_runs(tiny_data, tmp_path):
+    train(_train_cfg(tiny_data, tmp_path / "bf16", steps=2, bf16=True))
+    losses = _losses(tmp_path / "bf16")
+    assert len(losses) == 2 and all(np.isfinite(v) for _, v in losses)
