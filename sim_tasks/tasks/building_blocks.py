@@ -3,7 +3,8 @@
 Phases (stages): 1 grasp (the right gripper holds the first block off the table), 2 place (the
 first block rests on the base, released), 3 place (the second block rests on the first, released).
 Randomisation: base x in [-0.02, 0.02], y in [0.45, 0.55]; first block x in [0.08, 0.16];
-second block x in [-0.16, -0.08]; both y in [0.4, 0.6] (no block starts touching the base). Episode length 400 (Table IV).
+second block x in [-0.16, -0.08]; both y in [0.4, 0.6] (no block starts touching the base).
+Episode length 400 (Table IV).
 """
 
 from __future__ import annotations
