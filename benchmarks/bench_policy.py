@@ -53,7 +53,7 @@ def ours(preset: str, scale: str, image_size, repeats: int) -> dict:
     }
     if cfg.use_imu:
         batch["imu"] = torch.randn(BATCH, cfg.imu_dim)
-    opt = torch.optim.AdamW(policy.parameter_groups(), lr=1e-5, weight_decay=1e-4)
+    opt = policy.make_optimizer()  # what `fewt train` uses
 
     def step():
         loss, _ = policy(batch)

@@ -146,12 +146,18 @@ class EncoderLayer(nn.Module):
         self.activation = _activation(config.feedforward_activation)
         self.pre_norm = config.pre_norm
 
-    def forward(self, x: torch.Tensor, pos: torch.Tensor | None, key_padding_mask: torch.Tensor | None = None):
-        """``x``: ``(B, T, D)``; ``pos``: ``(1 or B, T, D)`` or None; mask: ``(B, T)``, True = padding."""
+    def forward(self, x: torch.Tensor, pos: torch.Tensor | None, key_padding_mask: torch.Tensor | None = None,
+                first_only: bool = False):
+        """``x``: ``(B, T, D)``; ``pos``: ``(1 or B, T, D)`` or None; mask: ``(B, T)``, True = padding.
+
+        With ``first_only`` only the first token's output ``(B, 1, D)`` is computed (it still attends
+        to every token): exactly that token's output of the full layer, at a fraction of the cost.
+        """
         y = self.norm1(x) if self.pre_norm else x
-        q = k = y if pos is None else y + pos
+        k = y if pos is None else y + pos
+        q = k[:, :1] if first_only else k
         y = self.self_attn(q, k, y, key_padding_mask=key_padding_mask, need_weights=False)[0]
-        x = x + self.dropout1(y)
+        x = (x[:, :1] if first_only else x) + self.dropout1(y)
         if not self.pre_norm:
             x = self.norm1(x)
         y = self.norm2(x) if self.pre_norm else x
@@ -279,8 +285,10 @@ class FEWT(nn.Module):
         n_head = x.shape[1] - actions.shape[1]
         mask = torch.cat([is_pad.new_zeros(b, n_head), is_pad], dim=1)  # CLS, qpos, imu never masked
         pos = self.vae_pos.to(x.dtype)
-        for layer in self.vae_encoder:
-            x = layer(x, pos, key_padding_mask=mask)
+        last = len(self.vae_encoder) - 1
+        for i, layer in enumerate(self.vae_encoder):
+            # Note: only the CLS output is used, so the last layer computes that token alone.
+            x = layer(x, pos, key_padding_mask=mask, first_only=i == last)
         mu, logvar = self.vae_latent_proj(x[:, 0]).chunk(2, dim=-1)
         return mu, logvar
 
@@ -540,7 +548,15 @@ class FEWTPolicy(nn.Module):
             self._queue.extend(chunk.unbind(1))
         return self._queue.popleft()
 
-    # -- parameter groups ---------------------------------------------------------------------
+    # -- optimisation -------------------------------------------------------------------------
+
+    def make_optimizer(self) -> torch.optim.Optimizer:
+        """AdamW over :meth:`parameter_groups` with the config's weight decay (fused kernel when available)."""
+        groups = self.parameter_groups()
+        try:
+            return torch.optim.AdamW(groups, lr=self.config.lr, weight_decay=self.config.weight_decay, fused=True)
+        except (RuntimeError, TypeError):  # a device without the fused kernel
+            return torch.optim.AdamW(groups, lr=self.config.lr, weight_decay=self.config.weight_decay)
 
     def parameter_groups(self) -> list[dict]:
         """AdamW groups: the backbone at ``lr_backbone``, everything else at ``lr``."""

@@ -329,7 +329,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     np.random.seed(cfg.seed)
     random.seed(cfg.seed)
     policy = FEWTPolicy(pcfg, stats=compute_norm_stats(train_files, pcfg.use_imu)).to(device)
-    optimizer = torch.optim.AdamW(policy.parameter_groups(), lr=pcfg.lr, weight_decay=pcfg.weight_decay)
+    optimizer = policy.make_optimizer()
     start_step, best_val = 0, math.inf
     if ckpt is not None:
         policy.load_state_dict(ckpt["model"])

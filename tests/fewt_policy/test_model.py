@@ -186,3 +186,22 @@ def test_make_config_errors_and_cpu_scale():
     cpu = make_config("fewt", "cpu")
     assert cpu.image_size == (120, 160) and cpu.hidden_dim == 128 and cpu.backbone_attn == "fe_ema"
     assert cpu.encoder_ts_dwt_layers == (cpu.n_encoder_layers - 1,)
+
+
+def test_cls_only_last_vae_layer_matches_the_full_layer():
+    """The CVAE encoder computes only the CLS token in its last layer: exactly what the full layer gives."""
+    cfg = tiny_config(n_vae_encoder_layers=2)
+    policy = FEWTPolicy(cfg).eval()
+    batch = make_batch(cfg, pad_from=5)
+    qpos, _, _ = policy._prepare(batch)
+    actions = policy._norm("actions", batch["actions"])
+    mu, logvar = policy.model.encode_latent(qpos, actions, batch["is_pad"], None)
+    m = policy.model
+    x = torch.cat([m.vae_cls_embed.weight[None].expand(2, 1, -1), m.vae_state_proj(qpos)[:, None],
+                   m.vae_action_proj(actions)], 1)
+    mask = torch.cat([batch["is_pad"].new_zeros(2, 2), batch["is_pad"]], 1)
+    for layer in m.vae_encoder:
+        x = layer(x, m.vae_pos, key_padding_mask=mask)
+    ref_mu, ref_logvar = m.vae_latent_proj(x[:, 0]).chunk(2, -1)
+    torch.testing.assert_close(mu, ref_mu)
+    torch.testing.assert_close(logvar, ref_logvar)
