@@ -530,7 +530,7 @@ class FEWTPolicy(nn.Module):
         coeff = self.config.temporal_ensemble_coeff
         self._ensembler = TemporalEnsembler(coeff, self.config.chunk_size) if coeff is not None else None
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_action_chunk(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """Predict the chunk ``(B, K, A)`` in environment units, with z = 0."""
         self.validate(obs, training=False)
@@ -538,7 +538,7 @@ class FEWTPolicy(nn.Module):
         pred, _ = self.model(qpos, images, imu)
         return pred * self.actions_std + self.actions_mean
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def select_action(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """The next action ``(B, A)``: from the chunk queue, or temporally ensembled every step."""
         if self._ensembler is not None:
