@@ -17,7 +17,12 @@ if ROOT not in sys.path:
 
 
 def median_ms(fn: Callable[[], object], repeats: int = 20, warmup: int = 3) -> float:
-    """Median wall time of ``fn()`` in milliseconds."""
+    """Median wall time of ``fn()`` in milliseconds.
+
+    Note: self-contained on purpose (freqattn has its own in ``freqattn.analysis.report``): the
+    benchmarks also run in the peers' environments (LeRobot's, pytorch_wavelets'), where freqattn's
+    dependencies may be missing.
+    """
     for _ in range(warmup):
         fn()
     times = []

@@ -23,20 +23,30 @@ import sys
 import time
 
 import torch
-from _common import machine, table
+from _common import machine, median_ms, table
 
 BATCH = 8
 
 
 def _time(fn, repeats: int, warmup: int = 1) -> float:
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+    """Median seconds of ``fn()``."""
+    return median_ms(fn, repeats, warmup) / 1e3
+
+
+def _measure(forward, optimizer, predict, select, repeats: int, chunk_size: int) -> dict:
+    """Training step, chunk inference and select_action timings of one policy."""
+
+    def step():
+        loss, _ = forward()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    t_step = _time(step, repeats, warmup=2)
+    with torch.inference_mode():
+        t_chunk = _time(predict, max(5, repeats), warmup=3)
+        t_select = _time(select, 3 * chunk_size, warmup=0) * 1e3
+    return {"step_s": t_step, "samples_per_s": BATCH / t_step, "chunk_ms": t_chunk * 1e3, "select_ms": t_select}
 
 
 def ours(preset: str, scale: str, image_size, repeats: int) -> dict:
@@ -53,22 +63,16 @@ def ours(preset: str, scale: str, image_size, repeats: int) -> dict:
     }
     if cfg.use_imu:
         batch["imu"] = torch.randn(BATCH, cfg.imu_dim)
-    opt = policy.make_optimizer()  # what `fewt train` uses
-
-    def step():
-        loss, _ = policy(batch)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-
     policy.train()
-    t_step = _time(step, repeats)
-    policy.eval()
+
+    def predict():
+        policy.eval()
+        return policy.predict_action_chunk(obs)
+
     obs = {k: v[:1] for k, v in batch.items() if k not in ("actions", "is_pad")}
-    t_chunk = _time(lambda: policy.predict_action_chunk(obs), max(5, repeats), warmup=3)
-    policy.reset()
-    t_select = _time(lambda: policy.select_action(obs), 3 * cfg.chunk_size, warmup=0) * 1e3
-    return {"step_s": t_step, "samples_per_s": BATCH / t_step, "chunk_ms": t_chunk * 1e3, "select_ms": t_select}
+    r = _measure(lambda: policy(batch), policy.make_optimizer(), predict, lambda: policy.select_action(obs),
+                 repeats, cfg.chunk_size)
+    return r
 
 
 def loader(data_dir: str, image_size, workers: int, batches: int = 20) -> dict:
@@ -110,24 +114,16 @@ def lerobot(image_size, repeats: int) -> dict:
     batch = {"observation.state": torch.randn(BATCH, 14), "observation.images.top": torch.rand(BATCH, 3, h, w),
              "action": torch.randn(BATCH, 100, 14), "action_is_pad": torch.zeros(BATCH, 100, dtype=torch.bool)}
     opt = torch.optim.AdamW(policy.get_optim_params(), lr=1e-5, weight_decay=1e-4)
-
-    def step():
-        loss, _ = policy.forward(batch)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-
-    policy.train()
-    t_step = _time(step, repeats)
-    policy.eval()
     obs = {k: v[:1] for k, v in batch.items() if not k.startswith("action")}
-    with torch.no_grad():
-        t_chunk = _time(lambda: policy.predict_action_chunk(obs), max(5, repeats), warmup=3)
-        policy.reset()
-        t_select = _time(lambda: policy.select_action(obs), 300, warmup=0) * 1e3
-    params = sum(p.numel() for p in policy.parameters() if p.requires_grad)
-    return {"step_s": t_step, "samples_per_s": BATCH / t_step, "chunk_ms": t_chunk * 1e3, "select_ms": t_select,
-            "params": params}
+    policy.train()
+
+    def predict():
+        policy.eval()
+        return policy.predict_action_chunk(obs)
+
+    r = _measure(lambda: policy.forward(batch), opt, predict, lambda: policy.select_action(obs), repeats, 100)
+    r["params"] = sum(p.numel() for p in policy.parameters() if p.requires_grad)
+    return r
 
 
 def main() -> None:
@@ -140,6 +136,8 @@ def main() -> None:
     parser.add_argument("--sizes", default="all", choices=["all", "cpu"], help="'cpu': skip the 480x640 rows")
     parser.add_argument("--data", nargs="*", default=[], help="recorded datasets for the loader rows")
     parser.add_argument("--loader-only", action="store_true")
+    parser.add_argument("--interleave", type=int, default=0, metavar="N",
+                        help="time LeRobot and our act alternately N times (same config) and report medians")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -159,6 +157,24 @@ def main() -> None:
         print(table(["dataset", "stored frames", "policy input", "workers", "samples/s", "ms per batch of 8"], lrows))
         if args.loader_only:
             return
+    if args.interleave and args.lerobot_python:
+        theirs, mine = [], []
+        for _ in range(args.interleave):
+            cmd = [args.lerobot_python, __file__, "--mode", "lerobot", "--repeats", str(args.repeats),
+                   "--threads", str(torch.get_num_threads())]
+            res = subprocess.run(cmd, capture_output=True, text=True, check=True)
+            theirs.append(json.loads(res.stdout.strip().splitlines()[-1]))
+            mine.append(ours("act", "full", (120, 160), args.repeats))
+        rows = [[name, f"{statistics.median(r['step_s'] for r in runs):.3f}",
+                 f"{statistics.median(r['chunk_ms'] for r in runs):.1f}",
+                 ", ".join(f"{r['step_s']:.2f}" for r in runs), ", ".join(f"{r['chunk_ms']:.0f}" for r in runs)]
+                for name, runs in (("LeRobot 0.4.4 ACTPolicy", theirs), ("ours act", mine))]
+        print()
+        print(table(["policy (full width, 120x160, batch 8)", "median train step s", "median chunk inference ms",
+                     "train step s per run", "chunk ms per run"], rows))
+        ratio = statistics.median(r["step_s"] for r in theirs) / statistics.median(r["step_s"] for r in mine)
+        print(f"\ntraining throughput, ratio of medians: {ratio:.2f}x LeRobot's")
+        return
     rows = []
     lerobot_row = None
     if args.lerobot_python:

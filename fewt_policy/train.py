@@ -226,19 +226,22 @@ class _Logger:
             except ImportError:
                 logger.warning("tensorboard is not installed; writing CSV only")
 
+    def _rewrite(self, rows: list[dict], fields: list[str]) -> None:
+        tmp = self.path.with_suffix(".tmp")
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=fields)
+            w.writeheader()
+            w.writerows(rows)
+        os.replace(tmp, self.path)
+
     def _truncate_after(self, step: int) -> None:
         # Rows logged after the checkpoint we resume from would be duplicated: drop them.
         with open(self.path, newline="") as f:
-            rows = list(csv.DictReader(f))
-        kept = [r for r in rows if int(r["step"]) <= step]
-        if rows:
-            fields = list(rows[0].keys())
-            tmp = self.path.with_suffix(".tmp")
-            with open(tmp, "w", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=fields)
-                w.writeheader()
-                w.writerows(kept)
-            os.replace(tmp, self.path)
+            reader = csv.DictReader(f)
+            rows = list(reader)
+            fields = list(reader.fieldnames or [])
+        if fields:
+            self._rewrite([r for r in rows if int(r["step"]) <= step], fields)
 
     def log(self, step: int, scalars: Mapping[str, float]) -> None:
         row = {"step": step, **scalars}
@@ -264,12 +267,7 @@ class _Logger:
     def _widen(self, fields: list[str]) -> None:
         with open(self.path, newline="") as f:
             rows = list(csv.DictReader(f))
-        tmp = self.path.with_suffix(".tmp")
-        with open(tmp, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=fields)
-            w.writeheader()
-            w.writerows(rows)
-        os.replace(tmp, self.path)
+        self._rewrite(rows, fields)
         self.fields = fields
 
     def close(self) -> None:

@@ -40,6 +40,24 @@ def add_free_box(spec: mujoco.MjSpec, name: str, half: float | tuple[float, floa
     return body
 
 
+def add_locked_body(spec: mujoco.MjSpec, name: str, mass: float = 1.0, pos=(0, 0, 0), axes: str = "xy"):
+    """A body placed on the table through stiffly damped slides (``{name}_x``, ``{name}_y`` or the
+    names given by ``axes``), so its placement can be randomised through ``env_state``."""
+    body = spec.worldbody.add_body(name=name, pos=list(pos))
+    for axis in axes:
+        vec = {"x": [1, 0, 0], "y": [0, 1, 0]}[axis]
+        body.add_joint(name=f"{name}_{axis}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=vec, damping=1e4, armature=10)
+    body.mass, body.ipos, body.inertia, body.explicitinertial = mass, [0, 0, 0], [0.01] * 3, True
+    return body
+
+
+def add_target_pad(spec: mujoco.MjSpec, half: tuple[float, float]) -> None:
+    """A visual-only green pad (``target``, joints ``target_x``/``target_y``) marking where to place."""
+    pad = add_locked_body(spec, "target", pos=(0, 0, 0.0005))
+    pad.add_geom(name="target_pad", type=mujoco.mjtGeom.mjGEOM_BOX, size=[*half, 0.0005],
+                 rgba=[0.2, 0.75, 0.3, 1], contype=0, conaffinity=0)
+
+
 class BuildingBlocks(Task):
     """Stack the red block (right arm) and then the blue block (left arm) on the green base."""
 

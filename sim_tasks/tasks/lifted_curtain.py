@@ -21,7 +21,7 @@ from ..constants import LEFT_FINGER, TABLE
 from ..core import Task
 from ..geometry import quat_axis_angle, quat_mul
 from .aloha import _uniform_pose, _wp
-from .building_blocks import add_free_box
+from .building_blocks import add_free_box, add_target_pad
 
 __all__ = ["LiftedCurtain"]
 
@@ -61,12 +61,7 @@ class LiftedCurtain(Task):
         panel.add_geom(name="curtain_knob", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.012, 0.02, 0.015],
                        pos=[0.015, 0, -DROP], rgba=[0.9, 0.8, 0.2, 1], condim=4, solimp=[2, 1, 0.01, 0.5, 2],
                        solref=[0.01, 1], friction=[1, 0.005, 0.0001])
-        pad = spec.worldbody.add_body(name="target", pos=[0, 0, 0.0005])
-        for axis, name in (([1, 0, 0], "target_x"), ([0, 1, 0], "target_y")):
-            pad.add_joint(name=name, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis, damping=1e4, armature=10)
-        pad.mass, pad.ipos, pad.inertia, pad.explicitinertial = 1.0, [0, 0, 0], [0.01] * 3, True
-        pad.add_geom(name="target_pad", type=mujoco.mjtGeom.mjGEOM_BOX, size=[*PAD, 0.0005],
-                     rgba=[0.2, 0.75, 0.3, 1], contype=0, conaffinity=0)
+        add_target_pad(spec, PAD)
 
     def sample_env_state(self, rng):
         item = _uniform_pose(rng, (0.09, 0.14), (0.45, 0.55), z=HALF)

@@ -19,6 +19,7 @@ from ..constants import RIGHT_FINGER, TABLE
 from ..core import Task
 from ..geometry import quat_axis_angle, quat_mul, yaw_quat
 from .aloha import _wp
+from .building_blocks import add_target_pad
 
 __all__ = ["StripTransfer"]
 
@@ -58,12 +59,7 @@ class StripTransfer(Task):
                           rgba=orange, condim=4, solimp=[2, 1, 0.01, 0.5, 2], solref=[0.01, 1],
                           friction=[2, 0.01, 0.0001])  # a rubbery strip
             parent = body
-        pad = spec.worldbody.add_body(name="target", pos=[0, 0, 0.0005])
-        for axis, name in (([1, 0, 0], "target_x"), ([0, 1, 0], "target_y")):
-            pad.add_joint(name=name, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis, damping=1e4, armature=10)
-        pad.mass, pad.ipos, pad.inertia, pad.explicitinertial = 1.0, [0, 0, 0], [0.01] * 3, True
-        pad.add_geom(name="target_pad", type=mujoco.mjtGeom.mjGEOM_BOX, size=[*PAD, 0.0005],
-                     rgba=[0.2, 0.75, 0.3, 1], contype=0, conaffinity=0)
+        add_target_pad(spec, PAD)
 
     def sample_env_state(self, rng):
         yaw = rng.uniform(-15, 15)
