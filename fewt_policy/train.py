@@ -341,7 +341,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
 
     model: torch.nn.Module = policy
     if cfg.compile:
-        policy.model = torch.compile(policy.model)
+        # In place, so state-dict keys (and checkpoints) stay those of the plain model; static shapes.
+        policy.model.compile(dynamic=False)
     if distributed:
         unused = pcfg.decoder_layers_run < pcfg.n_decoder_layers
         model = torch.nn.parallel.DistributedDataParallel(

@@ -292,3 +292,12 @@ def test_bf16_autocast_training_runs(tiny_data, tmp_path):
     train(_train_cfg(tiny_data, tmp_path / "bf16", steps=2, bf16=True))
     losses = _losses(tmp_path / "bf16")
     assert len(losses) == 2 and all(np.isfinite(v) for _, v in losses)
+
+
+@pytest.mark.slow
+def test_torch_compile_training_matches_eager_and_checkpoints_load(tiny_data, tmp_path):
+    train(_train_cfg(tiny_data, tmp_path / "eager", steps=2, overrides=dict(TINY, dropout=0.0)))
+    train(_train_cfg(tiny_data, tmp_path / "compiled", steps=2, compile=True, overrides=dict(TINY, dropout=0.0)))
+    eager, compiled = _losses(tmp_path / "eager"), _losses(tmp_path / "compiled")
+    np.testing.assert_allclose([v for _, v in compiled], [v for _, v in eager], rtol=1e-4)
+    assert isinstance(load_policy(tmp_path / "compiled" / "last.pt"), torch.nn.Module)
