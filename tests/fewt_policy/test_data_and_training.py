@@ -296,8 +296,10 @@ def test_bf16_autocast_training_runs(tiny_data, tmp_path):
 
 @pytest.mark.slow
 def test_torch_compile_training_matches_eager_and_checkpoints_load(tiny_data, tmp_path):
-    train(_train_cfg(tiny_data, tmp_path / "eager", steps=2, overrides=dict(TINY, dropout=0.0)))
-    train(_train_cfg(tiny_data, tmp_path / "compiled", steps=2, compile=True, overrides=dict(TINY, dropout=0.0)))
+    # No randomness inside the model (compiled code draws random numbers from its own generator).
+    exact = dict(TINY, dropout=0.0, use_vae=False)
+    train(_train_cfg(tiny_data, tmp_path / "eager", steps=2, overrides=exact))
+    train(_train_cfg(tiny_data, tmp_path / "compiled", steps=2, compile=True, overrides=exact))
     eager, compiled = _losses(tmp_path / "eager"), _losses(tmp_path / "compiled")
     np.testing.assert_allclose([v for _, v in compiled], [v for _, v in eager], rtol=1e-4)
     assert isinstance(load_policy(tmp_path / "compiled" / "last.pt"), torch.nn.Module)
