@@ -70,9 +70,9 @@ class QuickstartPlan:
 def plan(budget_minutes: float) -> QuickstartPlan:
     """Stage sizes for a budget, from measured costs on a 2-core CPU at 120x160.
 
-    Measured: about 5 s per recorded episode with 2 workers, 0.58 s per training step at batch 8
-    (``cpu`` scale), 5 s per evaluation rollout; a 30-minute budget gives 12 episodes,
-    2 x 1050 steps (about 20 minutes) and 2 x 10 rollouts.
+    Measured on a 2-core CPU: about 5 s per recorded episode with 2 workers, 0.3-0.4 s per
+    training step at batch 8 (``cpu`` scale), 4-5 s per evaluation rollout; the 30-minute budget
+    (12 episodes, 2 x 1050 steps, 2 x 10 rollouts) took 14.8 minutes (``docs/results.md``).
     """
     b = budget_minutes
     return QuickstartPlan(

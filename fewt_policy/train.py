@@ -390,7 +390,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
                 if val < best_val:
                     best_val = val
                     if rank == 0:
-                        save_checkpoint(best_path, policy, step=step, val_loss=val, stats_source=train_files)
+                        save_checkpoint(best_path, policy, step=step, val_loss=val, optimizer=optimizer.state_dict(),
+                                        rng=_rng_state(), best_val=best_val, train_config=dataclasses.asdict(cfg))
             if rank == 0 and (step % cfg.save_every == 0 or step == cfg.steps):
                 save_checkpoint(last_path, policy, step=step, optimizer=optimizer.state_dict(), rng=_rng_state(),
                                 best_val=best_val, train_config=dataclasses.asdict(cfg))

@@ -202,8 +202,9 @@ def test_seeded_runs_repeat_and_checkpoint_round_trip(tiny_data, tmp_path):
     train(_train_cfg(tiny_data, tmp_path / "a", steps=3))
     train(_train_cfg(tiny_data, tmp_path / "b", steps=3))
     assert _losses(tmp_path / "a") == _losses(tmp_path / "b")
-    ckpt = load_checkpoint(tmp_path / "a" / "last.pt")
-    assert {"model", "optimizer", "rng", "step", "config", "version", "format"} <= set(ckpt)
+    for name in ("last.pt", "best.pt"):
+        ckpt = load_checkpoint(tmp_path / "a" / name)
+        assert {"model", "optimizer", "rng", "step", "config", "version", "format"} <= set(ckpt)
     policy = load_policy(tmp_path / "a" / "best.pt")
     assert policy.actions_std.ne(1).any()  # normalisation stats travel inside
     obs = {"qpos": torch.zeros(1, 14), "images": torch.rand(1, 1, 3, 64, 64)}
