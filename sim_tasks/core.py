@@ -248,7 +248,8 @@ class BimanualEnv(gym.Env):
     """Joint-position control of the bimanual ViperX rig, 50 Hz (10 physics substeps).
 
     Observation: ``{"qpos": (14,), "qvel": (14,), "images": {cam: uint8 (H, W, 3)}}`` in ACT's layout
-    (6 left joints, left gripper normalised 0 = closed ... 1 = open, 6 right joints, right gripper).
+    (6 left joints, left gripper normalised 0 = closed ... 1 = open, 6 right joints, right gripper);
+    without cameras there is no ``"images"`` entry.
     Action: 14 absolute joint targets with normalised grippers, exactly as ACT's.
     Reward: the instantaneous stage; ``info`` holds ``stage`` (the highest reached so far),
     ``is_success`` and ``env_state``.
