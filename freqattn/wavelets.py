@@ -339,8 +339,7 @@ def _idwt2_stacked(y: torch.Tensor, name: str, mode: str) -> torch.Tensor:
     lead, (h, w) = tuple(y.shape[:-3]), y.shape[-2:]
     channels = lead[-1] if lead else 1
     flat = y.reshape((-1, 4 * channels, h, w))  # (N, 4C, H', W')
-    _, _, rec_lo, rec_hi = _filters(name)
-    flen = len(rec_lo)
+    flen = len(_filters(name)[2])
     kernels = _kernels(name, True, flat, channels)
     full = F.conv_transpose2d(flat, kernels, stride=2, groups=channels)  # (N, C, 2H' + F - 2, 2W' + F - 2)
     rec = _crop_rec(_crop_rec(full, -2, h, flen, mode), -1, w, flen, mode)

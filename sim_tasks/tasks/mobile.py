@@ -62,12 +62,9 @@ class MobileTransferCube(TransferCube):
                       rgba=[0.15, 0.15, 0.18, 1], contype=0, conaffinity=0)
         spec.attach(rig, frame=base.add_frame(), prefix="")
         # The table belongs to the world, not to the robot: move it out of the attached rig.
-        table = spec.body("table")
-        geom = table.first_geom() if hasattr(table, "first_geom") else None
-        mesh = geom.meshname if geom is not None else "tabletop"
-        spec.delete(table)
-        fixed = spec.worldbody.add_body(name="table", pos=[0, 0.6, 0])
-        fixed.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh, group=1,
+        spec.delete(spec.body("table"))
+        fixed = spec.worldbody.add_body(name="table", pos=[0, 0.6, 0])  # as in gym-aloha's scene.xml
+        fixed.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="tabletop", group=1,
                        rgba=[0.2, 0.2, 0.2, 1])
         # ACT's cube (gym-aloha's transfer-cube XML values).
         box = spec.worldbody.add_body(name="box", pos=[0.2, 0.5, 0.05])

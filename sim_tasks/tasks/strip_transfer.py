@@ -30,6 +30,14 @@ THICK = 0.005  # half thickness
 PAD = (0.12, 0.06)  # half size of the target pad
 
 
+def _direction(yaw_deg: float) -> np.ndarray:
+    """Unit vector along the strip for a yaw in degrees."""
+    return np.array([np.cos(np.deg2rad(yaw_deg)), np.sin(np.deg2rad(yaw_deg)), 0.0])
+
+
+HALF_LENGTH = (N_SEG - 1) * SEG  # root segment's centre to the middle segment's centre
+
+
 class StripTransfer(Task):
     """Move the orange strip onto the green pad with the right arm."""
 
@@ -66,9 +74,7 @@ class StripTransfer(Task):
         q = yaw_quat(yaw)
         # The root segment's position so that the strip's middle lands at (x, y).
         mid = np.array([rng.uniform(0.05, 0.12), rng.uniform(0.42, 0.58), THICK])
-        half_len = (N_SEG - 1) * SEG
-        direction = np.array([np.cos(np.deg2rad(yaw)), np.sin(np.deg2rad(yaw)), 0.0])
-        root = mid - half_len * direction
+        root = mid - HALF_LENGTH * _direction(yaw)
         hinges = np.zeros(2 * (N_SEG - 1))
         target = [rng.uniform(-0.16, -0.08), rng.uniform(0.45, 0.55)]
         return np.concatenate([root, q, hinges, target])
@@ -100,9 +106,7 @@ class StripTransfer(Task):
         pick = quat_mul(ee_right[3:], quat_axis_angle([0, 1, 0], -60))
         yaw = 2 * np.degrees(np.arctan2(env_state[6], env_state[3]))
         pick = quat_mul(yaw_quat(yaw), pick)  # close across the strip's width
-        half_len = (N_SEG - 1) * SEG
-        direction = np.array([np.cos(np.deg2rad(yaw)), np.sin(np.deg2rad(yaw)), 0.0])
-        mid = env_state[:3] + half_len * direction
+        mid = env_state[:3] + HALF_LENGTH * _direction(yaw)
         target = np.array([env_state[-2], env_state[-1], 0.0])
         # The fingertips sit ~5 cm below the mocap point at this pitch: pinch the strip with them.
         grasp = mid + [0.01, 0, 0.045]
