@@ -39,6 +39,7 @@ from .constants import (
     normalize_gripper_velocity,
     unnormalize_gripper_position,
 )
+from .geometry import quat_conj, quat_mul, quat_rotate
 
 logger = logging.getLogger(__name__)
 
@@ -100,6 +101,13 @@ class Task(ABC):
     ee_xml: str = "bimanual_viperx_end_effector_transfer_cube.xml"
     object_joints: tuple[str, ...] = ()
     keep_scene_objects: bool = False  # TransferCube / Insertion use gym-aloha's scenes unchanged
+    #: Impedance of the mocap welds in the end-effector scene (planning only; see the note
+    #: above ``_fix_mocap_welds``).
+    weld_solimp: tuple[float, ...] = (0.9, 0.95, 0.001, 0.5, 2.0)
+    #: Step at which the end-effector plan continues from the state the joint-position replay has
+    #: reached (``None``: plan the whole episode in the end-effector scene). See
+    #: :func:`sim_tasks.scripted.plan_episode`.
+    sync_at: int | None = None
 
     @property
     def max_stage(self) -> int:
@@ -111,7 +119,7 @@ class Task(ABC):
         """The scene as an ``MjSpec``: gym-aloha's rig with this task's objects."""
         spec = mujoco.MjSpec.from_file(str(aloha_assets_dir() / (self.ee_xml if ee else self.joint_xml)))
         if ee:
-            _fix_mocap_welds(spec)
+            _fix_mocap_welds(spec, self.weld_solimp)
         if not self.keep_scene_objects:
             spec.delete(spec.body("box"))
             for key in list(spec.keys):
@@ -176,8 +184,9 @@ class Task(ABC):
 
         ``env_state``, ``ee_left`` and ``ee_right`` (7: xyz, quat) are always the episode's initial
         ones. The policy is planned at ``t = 0`` and re-planned at every step of :attr:`replan_at`
-        with ``current`` = ``{"env_state", "mocap_left", "mocap_right"}`` (the objects' state and
-        the end-effector targets now); only waypoints from ``t`` on are used then.
+        with ``current`` = ``{"env_state", "mocap_left", "mocap_right", "stage"}`` (the objects'
+        state, the end-effector targets and the highest stage now, plus :meth:`replan_info`); only
+        waypoints from ``t`` on are used then.
         """
 
 
@@ -198,18 +207,17 @@ _WELD_RELPOSE = {
 
 # Note: the scenes' weld impedance (solimp 0.25) is too weak against the arm joints' frictionloss
 # (30-60) in MuJoCo 3.x: the grippers trail their targets by up to 6 cm after a fast move and miss
-# the hand-over. A standard impedance (0.9-0.95) tracks within millimetres. This only affects the
-# end-effector rollout; the recorded replay uses the joint-position scene.
-_WELD_SOLIMP = (0.9, 0.95, 0.001, 0.5, 2.0)
-
-
-def _fix_mocap_welds(spec: mujoco.MjSpec) -> None:
+# the hand-over. A standard impedance (0.9-0.95, ``Task.weld_solimp``'s default) tracks within
+# millimetres in free space; a task that needs it tighter near the table (Insertion) sets
+# 0.99-0.999, which tracks within 1 mm. This only affects the end-effector rollout; the recorded
+# replay uses the joint-position scene.
+def _fix_mocap_welds(spec: mujoco.MjSpec, solimp: Sequence[float]) -> None:
     for eq in spec.equalities:
         if eq.type == mujoco.mjtEq.mjEQ_WELD and eq.name2 in _WELD_RELPOSE:
             data = np.array(eq.data)
             data[3:10] = _WELD_RELPOSE[eq.name2]
             eq.data = data
-            eq.solimp = _WELD_SOLIMP
+            eq.solimp = tuple(solimp)
 
 
 # Environments holding a renderer: closed at interpreter exit, before EGL is torn down (a renderer
@@ -465,6 +473,33 @@ class BimanualEEEnv(BimanualEnv):
         self.data.mocap_pos[1], self.data.mocap_quat[1] = action[8:11], action[11:15]
         gl, gr = unnormalize_gripper_position(action[7]), unnormalize_gripper_position(action[15])
         self.data.ctrl[:4] = [gl, -gl, gr, -gr]
+
+    def sync_from(self, other: BimanualEnv) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Take over the physical state of a joint-position environment of the same task.
+
+        Joint positions, velocities and the solver's warm start are copied; each mocap body is put
+        where its weld holds it now, so nothing jumps. The highest stage starts again from 0.
+        Returns ``(obs, info)`` as :meth:`reset` does.
+        """
+        if other.task.name != self.task.name or other.model.nq != self.model.nq or other.model.nv != self.model.nv:
+            raise ValueError(f"cannot sync {self.task.name!r} from an environment of {other.task.name!r}")
+        m, d = self.model, self.data
+        d.qpos[:], d.qvel[:], d.qacc_warmstart[:] = other.data.qpos, other.data.qvel, other.data.qacc_warmstart
+        d.time = other.data.time
+        mujoco.mj_kinematics(m, d)
+        for i in np.flatnonzero(m.eq_type == mujoco.mjtEq.mjEQ_WELD):
+            mocap = m.body_mocapid[m.eq_obj1id[i]]
+            if mocap < 0:
+                continue
+            # relpose: body2's pose in body1's frame, so body1 = body2 * relpose^-1.
+            pos_rel, quat_rel = m.eq_data[i, 3:6], m.eq_data[i, 6:10]
+            body2 = m.eq_obj2id[i]
+            quat = quat_mul(d.xquat[body2], quat_conj(quat_rel))
+            d.mocap_quat[mocap] = quat
+            d.mocap_pos[mocap] = d.xpos[body2] - quat_rotate(quat, pos_rel)
+        mujoco.mj_forward(m, d)
+        self._max_stage_reached = 0
+        return self._obs(), self._info()
 
     def mocap_pose(self, side: int) -> np.ndarray:
         return np.concatenate([self.data.mocap_pos[side], self.data.mocap_quat[side]]).copy()

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .constants import DT
-from .core import BimanualEEEnv, Task, env_for, interpolate
+from .core import BimanualEEEnv, BimanualEnv, Task, env_for, interpolate
 from .geometry import quat_mul, yaw_quat
 
 logger = logging.getLogger(__name__)
@@ -53,7 +53,12 @@ class Episode:
 def plan_episode(task: Task, seed: int, env_state: np.ndarray | None = None) -> EEPlan:
     """Step 1 and 2: the end-effector rollout and the joint actions it gives.
 
-    ``env_state`` sets the objects instead of sampling them from ``seed``.
+    ``env_state`` sets the objects instead of sampling them from ``seed``. A task with
+    :attr:`Task.sync_at` is planned in two parts: up to that step in the end-effector scene, then,
+    after replaying those joint actions in the joint-position scene, on from the state the replay
+    reached (objects included). The rest of the plan then starts from what the recorded replay
+    will really show, e.g. the exact pose of an object in its gripper, which a grasp replayed
+    through joint position control does not reproduce to the millimetre.
     """
     if task.mobile:
         return _plan_mobile(task, seed)
@@ -62,19 +67,35 @@ def plan_episode(task: Task, seed: int, env_state: np.ndarray | None = None) -> 
         obs, info = env.reset(seed=seed, options=None if env_state is None else {"env_state": env_state})
         env_state, ee_left, ee_right = info["env_state"], obs["mocap_left"], obs["mocap_right"]
         left, right = task.waypoints(env_state, ee_left, ee_right)
-        joint = []
+        joint, max_stage = [], 0
         for t in range(task.episode_len):
+            if t == task.sync_at:
+                replay = _replay_to(task, env_state, joint)
+                try:
+                    obs, info = env.sync_from(replay)
+                finally:
+                    replay.close()
             if t in task.replan_at:
                 current = {"env_state": info["env_state"], "mocap_left": obs["mocap_left"],
-                           "mocap_right": obs["mocap_right"], **task.replan_info(env)}
+                           "mocap_right": obs["mocap_right"], "stage": info["stage"], **task.replan_info(env)}
                 left, right = task.waypoints(env_state, ee_left, ee_right, t, current)
             q = obs["qpos"].copy()
             q[6], q[13] = obs["gripper_ctrl"]
             joint.append(q)
             obs, _, _, _, info = env.step(np.concatenate([interpolate(left, t), interpolate(right, t)]))
-        return EEPlan(seed, env_state, np.asarray(joint), info["stage"])
+            max_stage = max(max_stage, info["stage"])
+        return EEPlan(seed, env_state, np.asarray(joint), max_stage)
     finally:
         env.close()
+
+
+def _replay_to(task: Task, env_state: np.ndarray, actions: list[np.ndarray]) -> BimanualEnv:
+    """A joint-position environment after replaying ``actions`` from ``env_state`` (caller closes it)."""
+    env = BimanualEnv(task, cameras=(), terminate_on_success=False)
+    env.reset(options={"env_state": env_state})
+    for action in actions:
+        env.step(action)
+    return env
 
 
 def _plan_mobile(task: Task, seed: int) -> EEPlan:

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..constants import LEFT_FINGER, RIGHT_FINGER, TABLE
 from ..core import Task, Waypoint
-from ..geometry import quat_axis_angle, quat_conj, quat_mul, quat_rotate
+from ..geometry import quat_axis_angle, quat_mul, quat_rotate
 
 __all__ = ["TransferCube", "Insertion"]
 
@@ -103,6 +103,21 @@ class Insertion(Task):
     Stages: 1 both grippers touch their objects, 2 both lifted, 3 peg touches the socket (both off
     the table), 4 peg touches the pin (inserted). Peg x [0.1, 0.2], socket x [-0.2, -0.1], both
     y [0.4, 0.6], z 0.05.
+
+    The scripted policy keeps ACT's timing and gripper pitch, with three changes that MuJoCo 3.x
+    needs (ACT's own waypoints give 0% here):
+
+    - The grasps aim so that the finger pads close on the middle of each object: pitched 60 deg,
+      the pads meet 3.5 cm behind the mocap point on the peg and 1.7 cm on the socket (measured
+      from the finger contacts). ACT's targets leave the peg held 5 cm off its centre, where it
+      pivots between the fingers.
+    - The plan continues from the joint-position replay's state once both objects are in the air
+      (:attr:`sync_at`): a grasp replayed through position control leaves each object a few
+      millimetres (up to 2.4 cm at the peg's tip) from where the mocap rollout held it, more than
+      the socket's 8 mm clearance.
+    - From there the peg is servoed every step, from the measured poses: turned onto the socket's
+      axis, brought to 3 cm in front of the opening, pushed in once it is within 3 mm and 3 deg of
+      the axis, and held still once it touches the pin.
     """
 
     name = "insertion"
@@ -112,8 +127,16 @@ class Insertion(Task):
     ee_xml = "bimanual_viperx_end_effector_insertion.xml"
     object_joints = ("red_peg_joint", "blue_socket_joint")
     keep_scene_objects = True
+    weld_solimp = (0.99, 0.999, 0.001, 0.5, 2.0)  # near the table the default lets the grippers sag 2 cm
     _SOCKET = ("socket-1", "socket-2", "socket-3", "socket-4")
-    replan_at = (285, 330)
+    _PEG_HALF, _PEG_REST_Z, _SOCKET_REST_Z = 0.06, 0.01, 0.022  # resting centre heights: half heights
+    _GRASP_DX_PEG, _GRASP_DX_SOCKET = 0.035, -0.017
+    _SERVO_FROM = 285
+    sync_at = _SERVO_FROM
+    replan_at = tuple(range(_SERVO_FROM, 400))
+    # Servo: stand-off in front of the opening, target depth (the pin's face is 2 cm inside), gain
+    # per step, and the largest step (4 mm, 1 deg) per 20 ms.
+    _STANDOFF, _DEPTH, _GAIN, _MAX_STEP, _MAX_TURN = 0.03, 0.022, 0.3, 0.004, 1.0
 
     def sample_env_state(self, rng):
         peg = _uniform_pose(rng, (0.1, 0.2), (0.4, 0.6))
@@ -136,47 +159,64 @@ class Insertion(Task):
         return 0
 
     def waypoints(self, env_state, ee_left, ee_right, t=0, current=None):
-        peg, socket = env_state[:3], env_state[7:10]
+        peg = np.array([env_state[0] + self._GRASP_DX_PEG, env_state[1], self._PEG_REST_Z])
+        socket = np.array([env_state[7] + self._GRASP_DX_SOCKET, env_state[8], self._SOCKET_REST_Z])
         pick_right = quat_mul(ee_right[3:], quat_axis_angle([0, 1, 0], -60))
         pick_left = quat_mul(ee_left[3:], quat_axis_angle([0, 1, 0], 60))
         meet = np.array([0.0, 0.5, 0.15])
-        lift_right = 0.00715
+        up = np.array([0, 0, 0.1])
         left = [
             _wp(0, ee_left[:3], ee_left[3:], 0),
-            _wp(120, socket + [0, 0, 0.08], pick_left, 1),  # above the socket
-            _wp(170, socket + [0, 0, -0.03], pick_left, 1),  # down
-            _wp(220, socket + [0, 0, -0.03], pick_left, 0),  # close
-            _wp(285, meet + [-0.1, 0, 0], pick_left, 0),  # towards the meeting point
+            _wp(120, socket + up, pick_left, 1),  # above the socket
+            _wp(170, socket, pick_left, 1),  # down
+            _wp(200, socket, pick_left, 0),  # close
+            _wp(220, socket + 0.2 * up, pick_left, 0),  # lift
+            _wp(285, meet + [-0.12, 0, 0], pick_left, 0),  # towards the meeting point
+            _wp(320, meet + [-0.08, 0, 0], pick_left, 0),  # hold the socket there
+            _wp(400, meet + [-0.08, 0, 0], pick_left, 0),
         ]
         right = [
             _wp(0, ee_right[:3], ee_right[3:], 0),
-            _wp(120, peg + [0, 0, 0.08], pick_right, 1),
-            _wp(170, peg + [0, 0, -0.03], pick_right, 1),
-            _wp(220, peg + [0, 0, -0.03], pick_right, 0),
-            _wp(285, meet + [0.1, 0, lift_right], pick_right, 0),
+            _wp(120, peg + up, pick_right, 1),
+            _wp(170, peg, pick_right, 1),
+            _wp(200, peg, pick_right, 0),
+            _wp(220, peg + 0.2 * up, pick_right, 0),
         ]
-        if t < 285:
-            return left, right
-        # Re-planned with both objects in the air (at 285, and again once lined up, since the peg
-        # keeps turning in its grasp): turn each gripper so that its object lies level along x,
-        # line the peg up with the socket's axis from where each really sits in its gripper, then
-        # push it in.
+        if t < self._SERVO_FROM:
+            return left, right + [_wp(285, meet + [0.12, 0, 0], pick_right, 0)]
+        return left, right + [_wp(t, *self._servo_peg(current), 0)]
+
+    def _servo_peg(self, current) -> tuple[np.ndarray, np.ndarray]:
+        """The right mocap pose for this step: one bounded step of the peg towards its target."""
         state = current["env_state"]
-        peg_now, peg_quat = state[:3], state[3:7]
-        socket_now, socket_quat = state[7:10], state[10:14]
-        mocap_left, mocap_right = current["mocap_left"], current["mocap_right"]
-        level_left = quat_mul(quat_conj(socket_quat), mocap_left[3:])
-        level_right = quat_mul(quat_conj(peg_quat), mocap_right[3:])
-        socket_offset = quat_rotate(quat_conj(socket_quat), socket_now - mocap_left[:3])
-        peg_offset = quat_rotate(quat_conj(peg_quat), peg_now - mocap_right[:3])
-        socket_mocap = meet + [-0.05, 0, 0]
-        socket_target = socket_mocap + socket_offset
-        lined_up = socket_target + [0.14, 0, 0] - peg_offset
-        inserted = socket_target + [0.075, 0, 0] - peg_offset
-        left += [_wp(320, socket_mocap, level_left, 0), _wp(400, socket_mocap, level_left, 0)]
-        if t < 330:
-            right += [_wp(320, lined_up, level_right, 0), _wp(400, lined_up, level_right, 0)]
-        else:
-            right += [_wp(330, lined_up, level_right, 0), _wp(370, inserted, level_right, 0),
-                      _wp(400, inserted, level_right, 0)]
-        return left, right
+        peg, peg_quat, socket, socket_quat = state[:3], state[3:7], state[7:10], state[10:14]
+        mocap, mocap_quat = current["mocap_right"][:3], current["mocap_right"][3:]
+        axis = quat_rotate(socket_quat, [1.0, 0, 0])  # the socket's axis, out of its opening
+        tip_dir = quat_rotate(peg_quat, [-1.0, 0, 0])  # the peg's leading end
+        tip = peg + self._PEG_HALF * tip_dir
+        opening = socket + self._PEG_HALF * axis  # the socket is as long as the peg
+        along = float(np.dot(tip - opening, axis))
+        lateral = float(np.linalg.norm(tip - opening - along * axis))
+        if current["stage"] >= self.max_stage or along < -self._DEPTH + 0.002:
+            return mocap, mocap_quat  # touching the pin: hold still
+        turn, angle = _turn_towards(tip_dir, -axis, self._MAX_TURN)
+        aligned = lateral < 0.003 and angle < 3.0
+        inserting = (aligned and along < self._STANDOFF + 0.01) or along < self._STANDOFF - 0.01
+        target = opening + (-self._DEPTH if inserting else self._STANDOFF) * axis
+        turned_tip = peg + quat_rotate(turn, tip - peg)  # turn about the peg's centre, then move
+        step = self._GAIN * (target - turned_tip)
+        norm = np.linalg.norm(step)
+        if norm > self._MAX_STEP:
+            step *= self._MAX_STEP / norm
+        return peg + quat_rotate(turn, mocap - peg) + step, quat_mul(turn, mocap_quat)
+
+
+def _turn_towards(a, b, max_degrees: float) -> tuple[np.ndarray, float]:
+    """The rotation turning direction ``a`` towards ``b`` by at most ``max_degrees``, and their angle."""
+    a, b = np.asarray(a) / np.linalg.norm(a), np.asarray(b) / np.linalg.norm(b)
+    cross = np.cross(a, b)
+    sin = float(np.linalg.norm(cross))
+    angle = float(np.degrees(np.arctan2(sin, float(np.dot(a, b)))))
+    if sin < 1e-9:
+        return np.array([1.0, 0, 0, 0]), angle
+    return quat_axis_angle(cross / sin, min(angle, max_degrees)), angle

@@ -13,6 +13,9 @@ pytestmark = pytest.mark.mujoco
 
 
 def _gym_aloha_rewards(env_id, pose, actions, monkeypatch):
+    from sim_tasks.core import _preload_triton
+
+    _preload_triton()  # before dm_control opens an EGL context (see its note), whatever ran before
     import gym_aloha  # noqa: F401 - registers the environments
     import gym_aloha.env as aloha_env
     from dm_control.mujoco import Physics
@@ -47,6 +50,6 @@ def test_stage_rewards_equal_gym_aloha_step_by_step(task_name, env_id, seeds, mo
     task = make_task(task_name)
     for seed in seeds:
         ep = replay_episode(task, plan_episode(task, seed), cameras=())
-        assert ep.reward.max() >= 2  # a non-trivial episode: several stages visited
+        assert ep.success, (seed, ep.max_stage)  # every stage visited, the last one included
         ref = _gym_aloha_rewards(env_id, ep.env_state[0], ep.action, monkeypatch)
         np.testing.assert_array_equal(ep.reward, ref)

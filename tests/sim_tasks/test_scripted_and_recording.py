@@ -14,6 +14,7 @@ pytestmark = pytest.mark.mujoco
 
 @pytest.mark.parametrize("task_name, seeds", [
     ("transfer_cube", [0, 1, 2, 4]),
+    ("insertion", [0, 2, 3]),
     ("building_blocks", [0, 1]),
     ("drawer_storage", [0, 1]),
     ("strip_transfer", [0, 1]),
