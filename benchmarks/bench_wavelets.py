@@ -2,7 +2,9 @@
 
 The peers are optional: install them in a separate environment (pytorch_wavelets needs
 ``setuptools<70``) and run this script with that environment's python; freqattn is imported from the
-repository. Usage::
+repository. "freqattn" is the eager path users get (for Haar on float32/float64 CPU tensors, the
+compiled kernel of ``freqattn._native``); "freqattn conv path" is the same call with that kernel
+disabled (the fallback: one depthwise stride-2 convolution). Usage::
 
     python3.11 -m venv .venv-peers
     .venv-peers/bin/pip install torch==2.14.1 "setuptools<70" pytorch-wavelets ptwt pywavelets einops
@@ -19,6 +21,7 @@ import torch
 from _common import machine, median_ms, table
 
 import freqattn as fa
+from freqattn import _native
 
 SHAPES = [(8, 64, 120, 160), (8, 512, 16, 20), (32, 256, 56, 56)]
 
@@ -48,6 +51,8 @@ def _peers(wavelet: str):
 def _time_shape(x: torch.Tensor, dwt, idwt, compiled, peers: dict, repeats: int) -> dict[str, float]:
     y = dwt(x)
     res = {"clone": median_ms(lambda: x.clone(), repeats), "freqattn": median_ms(lambda: dwt(x), repeats)}
+    with _native.disabled():
+        res["freqattn conv path"] = median_ms(lambda: dwt(x), repeats)
     if compiled is not None:
         compiled(x)
         res["freqattn compiled"] = median_ms(lambda: compiled(x), repeats)
@@ -72,7 +77,9 @@ def run(repeats: int, compile_: bool, wavelet: str) -> str:
     rows = [(shape, _time_shape(torch.randn(*shape), dwt, idwt, compiled, peers, repeats)) for shape in SHAPES]
     cols = list(rows[0][1])
     body = [[str(shape)] + [f"{res[c]:.1f} ({res[c] / res['clone']:.1f}x)" for c in cols] for shape, res in rows]
-    head = f"{machine()}; wavelet={wavelet!r}, mode='zero', float32, median of {repeats} runs, ms (x clone)"
+    kernel = "compiled Haar kernel" if _native.available() else "no compiled kernel: convolution path"
+    head = (f"{machine()}; wavelet={wavelet!r}, mode='zero', float32, median of {repeats} runs, ms (x clone); "
+            f"freqattn eager: {kernel}")
     return head + "\n\n" + table(["input (B, C, H, W)"] + cols, body)
 
 

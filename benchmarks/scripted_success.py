@@ -2,7 +2,8 @@
 
 Usage::
 
-    MUJOCO_GL=egl .venv/bin/python benchmarks/scripted_success.py [--seeds 50] [--tasks transfer_cube insertion]
+    MUJOCO_GL=egl .venv/bin/python benchmarks/scripted_success.py [--seeds 50] [--first-seed 0] \
+        [--tasks transfer_cube insertion]
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ def main() -> None:
     from sim_tasks.tasks import TASKS, make_task
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=50)
+    parser.add_argument("--seeds", type=int, default=50, help="how many seeds")
+    parser.add_argument("--first-seed", type=int, default=0)
     parser.add_argument("--tasks", nargs="+", default=sorted(TASKS))
     args = parser.parse_args()
     print(machine())
@@ -28,7 +30,7 @@ def main() -> None:
         task = make_task(name)
         t0 = time.perf_counter()
         stages, failed = Counter(), []
-        for seed in range(args.seeds):
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
             ep = replay_episode(task, plan_episode(task, seed), cameras=())
             stages[ep.max_stage] += 1
             if not ep.success:

@@ -14,8 +14,12 @@ edges), ``cV = (a-b+c-d)/2`` (high-pass along W: vertical edges) and ``cD = (a-b
 Axis legend: ``B`` batch, ``C`` channels, ``H``/``W`` height/width, ``L`` length, ``...`` any
 leading dimensions.
 
-The Haar wavelet (``"haar"``/``"db1"``) takes a fast path: a 2x2 stride-2 convolution in eager mode
-and fused arithmetic under ``torch.compile`` (inductor turns it into a single pass over memory).
+The Haar wavelet (``"haar"``/``"db1"``) takes a fast path. In eager mode, float32/float64
+contiguous CPU tensors go through a small compiled C kernel that makes one pass over memory
+(:mod:`freqattn._native`, built on first use; its gradient is the other direction of the
+transform); everything else uses a 2x2 stride-2 convolution. Under ``torch.compile`` it is fused
+arithmetic (inductor turns it into a single pass too), and tracing or ONNX export see the
+convolution.
 """
 
 from __future__ import annotations
@@ -30,6 +34,8 @@ import torch
 import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
+
+from . import _native
 
 logger = logging.getLogger(__name__)
 
@@ -309,7 +315,9 @@ def _dwt2_stacked(x: torch.Tensor, name: str, mode: str) -> torch.Tensor:
     lh, rh, oh = _pads(h, flen, mode)
     lw, rw, ow = _pads(w, flen, mode)
     flat = _extend(_extend(flat, -2, lh, rh, mode), -1, lw, rw, mode)
-    if _is_haar(name) and torch.compiler.is_compiling():
+    if _is_haar(name) and _native.usable(flat):
+        y = _native.haar_dwt2(flat)  # (N, C, 4, H', W'), one pass (see freqattn._native)
+    elif _is_haar(name) and torch.compiler.is_compiling():
         y = _haar_dwt2_arith(flat)  # (N, C, 4, H', W')
     else:
         channels = flat.shape[1]
@@ -338,6 +346,8 @@ def _idwt2_stacked(y: torch.Tensor, name: str, mode: str) -> torch.Tensor:
     """Inverse of :func:`_dwt2_stacked`: ``(..., 4, H', W')`` to ``(..., H, W)`` (uncropped)."""
     lead, (h, w) = tuple(y.shape[:-3]), y.shape[-2:]
     channels = lead[-1] if lead else 1
+    if _is_haar(name) and _native.usable(y):
+        return _native.haar_idwt2(y)  # Haar's reconstruction needs no cropping, in any mode
     flat = y.reshape((-1, 4 * channels, h, w))  # (N, 4C, H', W')
     flen = len(_filters(name)[2])
     kernels = _kernels(name, True, flat, channels)

@@ -1,0 +1,82 @@
+"""The compiled Haar kernel (the eager fast path) against pywt and the convolution path it replaces."""
+
+import numpy as np
+import pytest
+import pywt
+import torch
+
+import freqattn as fa
+from freqattn import _native
+
+
+@pytest.fixture
+def fresh_library(monkeypatch, tmp_path):
+    """A build into an empty cache directory; the process-wide library is restored afterwards."""
+    monkeypatch.setenv("FREQATTN_CACHE_DIR", str(tmp_path))
+    _native._library.cache_clear()
+    yield tmp_path
+    monkeypatch.undo()
+    _native._library.cache_clear()
+
+
+def test_kernel_builds_where_a_compiler_exists(fresh_library):
+    if _native._compiler() is None:
+        pytest.skip("no C compiler on this machine: the convolution path is used")
+    assert _native.available()
+    built = sorted(p.name for p in fresh_library.iterdir())
+    assert len(built) == 1 and built[0].startswith("haar-") and built[0].endswith(".so")  # no temporary left
+
+
+def test_without_a_compiler_the_convolution_path_gives_the_same_result(fresh_library, monkeypatch):
+    monkeypatch.setenv("CC", str(fresh_library / "no-such-compiler"))
+    assert not _native.available()
+    x = torch.randn(2, 3, 6, 8, dtype=torch.float64)
+    ca, (ch, cv, cd) = fa.dwt2(x)
+    ref_a, (ref_h, ref_v, ref_d) = pywt.dwt2(x.numpy(), "haar", mode="zero")
+    for ours, ref in zip((ca, ch, cv, cd), (ref_a, ref_h, ref_v, ref_d)):
+        np.testing.assert_allclose(ours.numpy(), ref, atol=1e-12)
+
+
+def test_native_path_is_taken_only_where_it_applies(monkeypatch):
+    if not _native.available():
+        pytest.skip("no compiled kernel here")
+    calls = []
+    real = _native.haar_dwt2
+    monkeypatch.setattr(_native, "haar_dwt2", lambda x: calls.append(x.shape) or real(x))
+    x = torch.randn(2, 4, 8, 10)
+    fa.DWT2d()(x)
+    assert len(calls) == 1
+    fa.DWT2d()(x.to(memory_format=torch.channels_last))  # channels_last: the convolution path
+    fa.DWT2d()(x.half())  # half precision: the convolution path
+    fa.DWT2d("db2")(x)  # not Haar
+    torch.jit.trace(fa.DWT2d(), x, check_trace=False)  # tracing (fvcore, the TorchScript ONNX exporter)
+    with _native.disabled():
+        fa.DWT2d()(x)
+    assert len(calls) == 1
+
+
+@pytest.mark.parametrize("dtype, atol", [(torch.float32, 1e-6), (torch.float64, 1e-12)])
+@pytest.mark.parametrize("shape", [(2, 3, 8, 10), (5, 7, 9), (6, 4), (1, 1, 2, 2), (2, 16, 64, 48)])
+@pytest.mark.parametrize("mode", ["zero", "symmetric", "periodization"])
+def test_native_equals_convolution_path(shape, mode, dtype, atol):
+    x = torch.randn(*shape, dtype=dtype)
+    fast = fa.DWT2d("haar", mode)(x)
+    with _native.disabled():
+        slow = fa.DWT2d("haar", mode)(x)
+        slow_rec = fa.IDWT2d("haar", mode)(slow, size=shape[-2:])
+    torch.testing.assert_close(fast, slow, atol=atol, rtol=0)
+    torch.testing.assert_close(fa.IDWT2d("haar", mode)(fast, size=shape[-2:]), slow_rec, atol=atol, rtol=0)
+
+
+def test_native_gradients():
+    x = torch.randn(2, 3, 6, 4, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(fa.DWT2d(), (x,))
+    assert torch.autograd.gradgradcheck(fa.DWT2d(), (x,))
+    y = torch.randn(2, 3, 4, 3, 2, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(fa.IDWT2d(), (y,))
+    assert torch.autograd.gradgradcheck(fa.IDWT2d(), (y,))
+
+
+def test_native_rejects_odd_sizes():
+    with pytest.raises(ValueError, match="even H and W"):
+        _native.haar_dwt2(torch.randn(3, 5))
