@@ -5,9 +5,10 @@ depthwise stride-2 convolution costs about three passes on a CPU (oneDNN reorder
 output), and elementwise butterflies over strided views about as many. ``freqattn/csrc/haar.c``
 does it in one pass (``docs/benchmarks.md``: about 1.2x ``clone()``).
 
-It is used for float32/float64 contiguous CPU tensors in eager mode only; everything else
-(``torch.compile``, ``torch.jit`` tracing, ONNX export, fvcore's counting, other dtypes and
-devices, channels_last) takes the convolution path, which is exact too. The library is built with
+It is used for float32/float64 contiguous CPU tensors in eager mode only (autograd, double
+backward and forward-mode AD included); everything else (``torch.compile``, ``torch.jit``
+tracing, ONNX export, fvcore's counting, ``torch.func`` transforms, other dtypes and devices,
+channels_last) takes the convolution path, which is exact too. The library is built with
 the system C compiler (``$CC``, else ``cc``/``gcc``/``clang``; about half a second) into
 ``$FREQATTN_CACHE_DIR`` (default ``~/.cache/freqattn``), written to a temporary file and renamed,
 so concurrent first uses are safe. Without a compiler, or with ``FREQATTN_NATIVE=0``, the
@@ -120,6 +121,7 @@ def usable(x: torch.Tensor) -> bool:
     return (
         not _disabled
         and type(x) is torch.Tensor  # not a FakeTensor or another subclass
+        and not torch._C._functorch.is_functorch_wrapped_tensor(x)  # vmap, torch.func.grad
         and x.device.type == "cpu"
         and x.dtype in _SUFFIX
         and x.is_contiguous()
@@ -153,24 +155,41 @@ def _inverse(y: torch.Tensor) -> torch.Tensor:
 
 
 class _HaarDWT2(torch.autograd.Function):
-    # The Haar transform is orthogonal, so the gradient of each direction is the other direction.
+    # The Haar transform is linear and orthogonal: its tangent map is itself and its gradient
+    # (the adjoint) is the other direction.
     @staticmethod
-    def forward(ctx, x):
+    def forward(x):
         return _forward(x)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output):
+        pass
 
     @staticmethod
     def backward(ctx, grad):
         return _HaarIDWT2.apply(grad)
 
+    @staticmethod
+    def jvp(ctx, tangent):
+        return _forward(tangent)
+
 
 class _HaarIDWT2(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, y):
+    def forward(y):
         return _inverse(y)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output):
+        pass
 
     @staticmethod
     def backward(ctx, grad):
         return _HaarDWT2.apply(grad)
+
+    @staticmethod
+    def jvp(ctx, tangent):
+        return _inverse(tangent)
 
 
 def haar_dwt2(x: torch.Tensor) -> torch.Tensor:

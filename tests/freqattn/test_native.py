@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import pywt
 import torch
+import torch.autograd.forward_ad as fwad
 
 import freqattn as fa
 from freqattn import _native
@@ -80,3 +81,16 @@ def test_native_gradients():
 def test_native_rejects_odd_sizes():
     with pytest.raises(ValueError, match="even H and W"):
         _native.haar_dwt2(torch.randn(3, 5))
+
+
+def test_native_path_keeps_torch_func_and_forward_ad_working():
+    x = torch.randn(3, 2, 4, 6, dtype=torch.float64)
+    batched = torch.func.vmap(fa.DWT2d())(x)
+    torch.testing.assert_close(batched, fa.DWT2d()(x))
+    grad = torch.func.grad(lambda t: fa.DWT2d()(t).pow(2).sum())(x)
+    torch.testing.assert_close(grad, 2 * x)  # orthogonal: the energy's gradient is 2x
+    _, tangent = torch.func.jvp(fa.DWT2d(), (x,), (torch.ones_like(x),))
+    torch.testing.assert_close(tangent, fa.DWT2d()(torch.ones_like(x)))
+    with fwad.dual_level():
+        out = fa.IDWT2d()(fwad.make_dual(fa.DWT2d()(x), fa.DWT2d()(x)))
+        torch.testing.assert_close(fwad.unpack_dual(out).tangent, x)
