@@ -154,53 +154,35 @@ def _inverse(y: torch.Tensor) -> torch.Tensor:
     return _run("idwt2", y, x, y.numel() // (4 * h2 * w2), h2, w2)
 
 
-class _HaarDWT2(torch.autograd.Function):
+class _HaarTransform(torch.autograd.Function):
     # The Haar transform is linear and orthogonal: its tangent map is itself and its gradient
     # (the adjoint) is the other direction.
     @staticmethod
-    def forward(x):
-        return _forward(x)
+    def forward(x, inverse: bool):
+        return _inverse(x) if inverse else _forward(x)
 
     @staticmethod
     def setup_context(ctx, inputs, output):
-        pass
+        ctx.inverse = inputs[1]
 
     @staticmethod
     def backward(ctx, grad):
-        return _HaarIDWT2.apply(grad)
+        return _HaarTransform.apply(grad, not ctx.inverse), None
 
     @staticmethod
-    def jvp(ctx, tangent):
-        return _forward(tangent)
-
-
-class _HaarIDWT2(torch.autograd.Function):
-    @staticmethod
-    def forward(y):
-        return _inverse(y)
-
-    @staticmethod
-    def setup_context(ctx, inputs, output):
-        pass
-
-    @staticmethod
-    def backward(ctx, grad):
-        return _HaarDWT2.apply(grad)
-
-    @staticmethod
-    def jvp(ctx, tangent):
-        return _inverse(tangent)
+    def jvp(ctx, tangent, _):
+        return _inverse(tangent) if ctx.inverse else _forward(tangent)
 
 
 def haar_dwt2(x: torch.Tensor) -> torch.Tensor:
     """Haar bands of ``x`` ``(..., H, W)`` (H, W even) as ``(..., 4, H/2, W/2)``; check :func:`usable` first."""
     if x.dim() < 2 or x.shape[-2] % 2 or x.shape[-1] % 2:
         raise ValueError(f"haar_dwt2 needs even H and W; got shape {tuple(x.shape)}")
-    return _HaarDWT2.apply(x)
+    return _HaarTransform.apply(x, False)
 
 
 def haar_idwt2(y: torch.Tensor) -> torch.Tensor:
     """Inverse of :func:`haar_dwt2`: ``(..., 4, h, w)`` to ``(..., 2h, 2w)``."""
     if y.dim() < 3 or y.shape[-3] != 4:
         raise ValueError(f"haar_idwt2 expects stacked bands (..., 4, h, w); got shape {tuple(y.shape)}")
-    return _HaarIDWT2.apply(y)
+    return _HaarTransform.apply(y, True)
