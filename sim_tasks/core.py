@@ -103,11 +103,11 @@ class Task(ABC):
     keep_scene_objects: bool = False  # TransferCube / Insertion use gym-aloha's scenes unchanged
     #: Impedance of the mocap welds in the end-effector scene (planning only; see the note
     #: above ``_fix_mocap_welds``).
-    weld_solimp: tuple[float, ...] = (0.9, 0.95, 0.001, 0.5, 2.0)
-    #: Step at which the end-effector plan continues from the state the joint-position replay has
-    #: reached (``None``: plan the whole episode in the end-effector scene). See
+    weld_solimp: tuple[float, ...] = (0.99, 0.999, 0.001, 0.5, 2.0)
+    #: Steps at which the end-effector plan continues from the state the joint-position replay has
+    #: reached (empty: plan the whole episode in the end-effector scene). See
     #: :func:`sim_tasks.scripted.plan_episode`.
-    sync_at: int | None = None
+    sync_at: tuple[int, ...] = ()
 
     @property
     def max_stage(self) -> int:
@@ -207,10 +207,10 @@ _WELD_RELPOSE = {
 
 # Note: the scenes' weld impedance (solimp 0.25) is too weak against the arm joints' frictionloss
 # (30-60) in MuJoCo 3.x: the grippers trail their targets by up to 6 cm after a fast move and miss
-# the hand-over. A standard impedance (0.9-0.95, ``Task.weld_solimp``'s default) tracks within
-# millimetres in free space; a task that needs it tighter near the table (Insertion) sets
-# 0.99-0.999, which tracks within 1 mm. This only affects the end-effector rollout; the recorded
-# replay uses the joint-position scene.
+# the hand-over, and sag 2 cm near the table. ``Task.weld_solimp``'s default (0.99-0.999) tracks
+# within 1 mm; LiftedCurtain keeps a softer one (0.9-0.95), whose compliance its swing of the
+# hinged curtain needs. This only affects the end-effector rollout; the recorded replay uses the
+# joint-position scene.
 def _fix_mocap_welds(spec: mujoco.MjSpec, solimp: Sequence[float]) -> None:
     for eq in spec.equalities:
         if eq.type == mujoco.mjtEq.mjEQ_WELD and eq.name2 in _WELD_RELPOSE:

@@ -53,12 +53,12 @@ class Episode:
 def plan_episode(task: Task, seed: int, env_state: np.ndarray | None = None) -> EEPlan:
     """Step 1 and 2: the end-effector rollout and the joint actions it gives.
 
-    ``env_state`` sets the objects instead of sampling them from ``seed``. A task with
-    :attr:`Task.sync_at` is planned in two parts: up to that step in the end-effector scene, then,
-    after replaying those joint actions in the joint-position scene, on from the state the replay
-    reached (objects included). The rest of the plan then starts from what the recorded replay
-    will really show, e.g. the exact pose of an object in its gripper, which a grasp replayed
-    through joint position control does not reproduce to the millimetre.
+    ``env_state`` sets the objects instead of sampling them from ``seed``. At each step of
+    :attr:`Task.sync_at` the joint actions planned so far are replayed in the joint-position
+    scene and the end-effector rollout continues from the state that replay reached (objects
+    included). The rest of the plan then starts from what the recorded replay will really show,
+    e.g. the exact pose of an object in its gripper, which a grasp replayed through joint position
+    control does not reproduce to the millimetre.
     """
     if task.mobile:
         return _plan_mobile(task, seed)
@@ -69,7 +69,7 @@ def plan_episode(task: Task, seed: int, env_state: np.ndarray | None = None) -> 
         left, right = task.waypoints(env_state, ee_left, ee_right)
         joint, max_stage = [], 0
         for t in range(task.episode_len):
-            if t == task.sync_at:
+            if t in task.sync_at:
                 replay = _replay_to(task, env_state, joint)
                 try:
                     obs, info = env.sync_from(replay)

@@ -127,12 +127,11 @@ class Insertion(Task):
     ee_xml = "bimanual_viperx_end_effector_insertion.xml"
     object_joints = ("red_peg_joint", "blue_socket_joint")
     keep_scene_objects = True
-    weld_solimp = (0.99, 0.999, 0.001, 0.5, 2.0)  # near the table the default lets the grippers sag 2 cm
     _SOCKET = ("socket-1", "socket-2", "socket-3", "socket-4")
     _PEG_HALF, _PEG_REST_Z, _SOCKET_REST_Z = 0.06, 0.01, 0.022  # resting centre heights: half heights
     _GRASP_DX_PEG, _GRASP_DX_SOCKET = 0.035, -0.017
     _SERVO_FROM = 285
-    sync_at = _SERVO_FROM
+    sync_at = (_SERVO_FROM,)
     replan_at = tuple(range(_SERVO_FROM, 400))
     # Servo: stand-off in front of the opening, target depth (the pin's face is 2 cm inside), gain
     # per step, and the largest step (4 mm, 1 deg) per 20 ms.

@@ -66,6 +66,9 @@ class BuildingBlocks(Task):
     stage_names = ("grasp", "place", "place second")
     object_joints = ("base_block_joint", "block_a_joint", "block_b_joint")
     replan_at = (150, 300)
+    # Each placing is planned from the joint replay's grasp (see Task.sync_at): 97/100 seeds
+    # succeed without it, 99/100 with it.
+    sync_at = (150, 300)
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
         add_free_box(spec, "base_block", BASE_HALF, [0.2, 0.7, 0.2, 1], mass=0.5)

@@ -39,6 +39,12 @@ class LiftedCurtain(Task):
     stage_names = ("lifted", "grasp", "place")
     object_joints = ("item_joint", "curtain_x", "curtain_hinge", "target_x", "target_y")
     replan_at = (275,)
+    # The lift and the placing continue from the joint replay's grasp (see Task.sync_at): 97/100
+    # seeds succeed without it, 99/100 with it.
+    sync_at = (262,)
+    # A compliant weld: swinging the hinged curtain along its arc with the stiff default succeeds in
+    # 66/100 seeds, with this one 99/100 (see the note above core._fix_mocap_welds).
+    weld_solimp = (0.9, 0.95, 0.001, 0.5, 2.0)
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
         add_free_box(spec, "item", HALF, [0.9, 0.1, 0.1, 1])
@@ -123,16 +129,6 @@ class LiftedCurtain(Task):
         left += [
             _wp(300, drop + [0, 0, 0.06], pick_left, 0),  # over the pad
             _wp(322, drop, pick_left, 0),
-            _wp(330, drop, pick_left, 1),  # release
-            _wp(350, drop + [0, 0, 0.06], pick_left, 1),
-        ]
-        return left, right
-        grip = current["env_state"][:3] - current["mocap_left"][:3]
-        drop = target + [0, 0, 0.008] - grip
-        left += [
-            _wp(270, item + [0, 0, 0.08], pick_left, 0),  # lift
-            _wp(300, drop + [0, 0, 0.06], pick_left, 0),  # over the pad
-            _wp(320, drop, pick_left, 0),
             _wp(330, drop, pick_left, 1),  # release
             _wp(350, drop + [0, 0, 0.06], pick_left, 1),
         ]
