@@ -188,3 +188,26 @@ def test_mobile_base_drives_and_reports_imu():
     with pytest.raises(ValueError, match=r"shape \(16,\)"):
         env.step(np.zeros(14))
     env.close()
+
+
+def test_ee_env_takes_over_a_joint_env_state_without_a_jump():
+    from sim_tasks.core import BimanualEEEnv
+
+    task = make_task("insertion")
+    joint, ee = BimanualEnv(task, cameras=()), BimanualEEEnv(task, cameras=())
+    obs, _ = joint.reset(seed=0)
+    action = obs["qpos"].copy()
+    action[[1, 2]] += [0.2, -0.3]  # move the arms away from the start pose
+    for _ in range(30):
+        joint.step(action)
+    ee.reset(seed=1)  # other objects: they must be taken over as well
+    obs, info = ee.sync_from(joint)
+    np.testing.assert_array_equal(ee.data.qpos, joint.data.qpos)
+    np.testing.assert_array_equal(info["env_state"], task.env_state(joint.model, joint.data))
+    link = ee.model.body("vx300s_right/gripper_link").id
+    before = ee.data.xpos[link].copy()
+    hold = np.concatenate([obs["mocap_left"], [0.0], obs["mocap_right"], [0.0]])
+    ee.step(hold)  # the mocaps sit on their welds: holding them moves nothing
+    assert np.linalg.norm(ee.data.xpos[link] - before) < 2e-3
+    with pytest.raises(ValueError, match="cannot sync"):
+        BimanualEEEnv(make_task("transfer_cube"), cameras=()).sync_from(joint)

@@ -17,6 +17,7 @@ pytestmark = pytest.mark.mujoco
     ("insertion", [0, 2, 3]),
     ("building_blocks", [0, 1]),
     ("drawer_storage", [0, 1]),
+    ("lifted_curtain", [0]),
     ("strip_transfer", [0, 1]),
     ("mobile_transfer_cube", [0]),
 ])
