@@ -78,6 +78,7 @@ def block_report(
     batch_size: int = 1,
     repeats: int = 5,
     progress: bool = True,
+    rounds: int = 1,
 ) -> list[BlockRow]:
     """Measure each variant: trainable parameters, fvcore FLOPs, forward and forward+backward time.
 
@@ -87,30 +88,42 @@ def block_report(
         batch_size: Images per forward pass.
         repeats: Timed repetitions per measurement (the median is reported).
         progress: Show a tqdm progress bar.
+        rounds: Passes over all variants, interleaved so that a slow spell of a shared machine
+            hits every variant alike; the median over rounds is reported.
 
     Returns:
         One :class:`BlockRow` per variant.
     """
     from tqdm import tqdm
 
+    if rounds < 1:
+        raise ValueError(f"rounds must be >= 1; got {rounds}")
     torch.manual_seed(0)
     x = torch.randn(batch_size, 3, *image_size)
+    names = list(variants or VARIANTS)
+    models = {name: build_resnet18(name) for name in names}
+    flops = {name: count_flops(model, x[:1]) for name, model in models.items()}
+    times: dict[str, tuple[list[float], list[float]]] = {name: ([], []) for name in names}
+    bar = tqdm(total=rounds * len(names), desc="blocks", unit="model", disable=not progress)
+    for _ in range(rounds):
+        for name, model in models.items():
+            model.eval()
+            with torch.no_grad():
+                times[name][0].append(median_ms(lambda m=model: m(x), repeats))
+            model.train()
+
+            def step(m: nn.Module = model) -> None:
+                m.zero_grad(set_to_none=True)
+                m(x).sum().backward()
+
+            times[name][1].append(median_ms(step, repeats))
+            bar.update()
+    bar.close()
     rows = []
-    for name in tqdm(list(variants or VARIANTS), desc="blocks", unit="model", disable=not progress):
-        model = build_resnet18(name)
-        flops = count_flops(model, x[:1])
-        model.eval()
-        with torch.no_grad():
-            fwd = median_ms(lambda m=model: m(x), repeats)
-        model.train()
-
-        def step(m: nn.Module = model) -> None:
-            m.zero_grad(set_to_none=True)
-            m(x).sum().backward()
-
-        fwd_bwd = median_ms(step, repeats)
-        uncounted = ", ".join(f"{k}x{v}" for k, v in sorted(flops.unsupported.items())) or "-"
-        rows.append(BlockRow(name, count_params(model), flops.total / 1e6, fwd, fwd_bwd, uncounted))
+    for name, model in models.items():
+        uncounted = ", ".join(f"{k}x{v}" for k, v in sorted(flops[name].unsupported.items())) or "-"
+        fwd, fwd_bwd = (statistics.median(t) for t in times[name])
+        rows.append(BlockRow(name, count_params(model), flops[name].total / 1e6, fwd, fwd_bwd, uncounted))
     return rows
 
 
