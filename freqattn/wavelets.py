@@ -167,9 +167,9 @@ def _is_haar(name: str) -> bool:
 def _as_grouped(x: torch.Tensor, keep: int) -> tuple[torch.Tensor, tuple[int, ...]]:
     """View ``(..., C, *spatial)`` as ``(N, C, *spatial)`` for a grouped (per-channel) convolution.
 
-    The transforms run as depthwise convolutions with one group per channel, which is the fastest
-    eager formulation on CPU and keeps the output in ``(N, C * bands, ...)`` order, so the bands can
-    be split off without a copy.
+    The transforms run as depthwise convolutions with one group per channel (the fastest eager
+    formulation made of PyTorch operators; only the compiled Haar kernel beats it), which keeps the
+    output in ``(N, C * bands, ...)`` order, so the bands can be split off without a copy.
     """
     lead = tuple(x.shape[: x.dim() - keep])
     channels = lead[-1] if lead else 1
