@@ -47,6 +47,7 @@ __all__ = [
     "DatasetError",
 ]
 
+
 def check_compatible(info: EpisodeInfo, config: FEWTConfig) -> None:
     """Raise a DatasetError when an episode cannot feed a policy with ``config``."""
     if info.state_dim != config.state_dim:

@@ -15,7 +15,7 @@ import os
 import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +58,6 @@ class EvalConfig:
     out: str | None = None
     temporal_ensemble_coeff: float | None = None
     progress: bool = True
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.episodes <= 0:
@@ -165,18 +164,14 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
 
     videos = []
     if cfg.video_dir:
-        import imageio.v2 as imageio
+        from sim_tasks.recording import save_frames
 
-        Path(cfg.video_dir).mkdir(parents=True, exist_ok=True)
+        name = Path(cfg.ckpt).parent.name
+        stride = 4 if cfg.video_format == "gif" else 1  # gif: every 4th frame, real time, small files
         for ep in episodes:
             if ep["frames"] is not None and len(ep["frames"]):
-                name = Path(cfg.ckpt).parent.name
                 path = Path(cfg.video_dir) / f"{name}_{cfg.task}_seed{ep['seed']}.{cfg.video_format}"
-                if cfg.video_format == "gif":  # every 4th frame at 12.5 fps: real time, small files
-                    imageio.mimsave(path, list(ep["frames"][::4]), duration=80, loop=0)
-                else:
-                    imageio.mimsave(path, list(ep["frames"]), fps=50, macro_block_size=1)
-                videos.append(str(path))
+                videos.append(str(save_frames(ep["frames"], path, stride=stride)))
     for ep in episodes:
         ep.pop("frames", None)
 
@@ -199,7 +194,7 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         "per_episode": episodes,
         "videos": videos,
         "seconds": time.perf_counter() - t0,
-        "config": {k: v for k, v in asdict(cfg).items() if k != "extra"},
+        "config": asdict(cfg),
     }
     out = Path(cfg.out) if cfg.out else Path(cfg.ckpt).parent / f"eval_{cfg.task}_{cfg.seed}.json"
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -375,8 +375,7 @@ class TemporalEnsembler:
 
     def reset(self) -> None:
         """Forget every stored chunk."""
-        self.chunks: deque[torch.Tensor] = deque()  # oldest first; chunk j was predicted at t - age_j
-        self.t = 0
+        self.chunks: deque[torch.Tensor] = deque()  # oldest first
 
     def update(self, chunk: torch.Tensor) -> torch.Tensor:
         """Add the chunk ``(B, K, A)`` predicted at the current step; return the action ``(B, A)``."""
@@ -390,7 +389,6 @@ class TemporalEnsembler:
         preds = torch.stack([c[:, n - 1 - j] for j, c in enumerate(self.chunks)], dim=1)  # (B, n, A)
         weights = torch.exp(-self.coeff * torch.arange(n, dtype=preds.dtype, device=preds.device))
         weights = weights / weights.sum()
-        self.t += 1
         return torch.einsum("bna,n->ba", preds, weights)
 
 
@@ -413,9 +411,9 @@ class FEWTPolicy(nn.Module):
         super().__init__()
         self.config = config
         self.model = FEWT(config)
-        for key, dim in ((QPOS, config.state_dim), (ACTIONS, config.action_dim), (IMU, config.imu_dim)):
-            if key == IMU and not config.use_imu:
-                continue
+        dims = {QPOS: config.state_dim, ACTIONS: config.action_dim, IMU: config.imu_dim}
+        for key in self._stat_keys:
+            dim = dims[key]
             self.register_buffer(f"{key}_mean", torch.zeros(dim))
             self.register_buffer(f"{key}_std", torch.ones(dim))
         self.register_buffer("image_mean", torch.tensor(IMAGENET_MEAN)[:, None, None], persistent=False)
@@ -426,9 +424,14 @@ class FEWTPolicy(nn.Module):
 
     # -- normalisation ------------------------------------------------------------------------
 
+    @property
+    def _stat_keys(self) -> tuple[str, ...]:
+        """The normalised inputs and outputs: qpos, actions, and the IMU when it is used."""
+        return (QPOS, ACTIONS) + ((IMU,) if self.config.use_imu else ())
+
     def set_normalization(self, stats: Mapping[str, Mapping[str, torch.Tensor]]) -> None:
         """Store ``{"qpos": {"mean", "std"}, "actions": {...}, ("imu": {...})}``; std is clipped at 1e-2."""
-        for key in (QPOS, ACTIONS) + ((IMU,) if self.config.use_imu else ()):
+        for key in self._stat_keys:
             if key not in stats:
                 raise ValueError(f"normalisation stats lack {key!r}; got keys {sorted(stats)}")
             mean = torch.as_tensor(stats[key]["mean"], dtype=torch.float32).flatten()
@@ -446,8 +449,8 @@ class FEWTPolicy(nn.Module):
 
     def normalization_stats(self) -> dict[str, dict[str, torch.Tensor]]:
         """The stored statistics, as :meth:`set_normalization` takes them."""
-        keys = (QPOS, ACTIONS) + ((IMU,) if self.config.use_imu else ())
-        return {k: {"mean": getattr(self, f"{k}_mean").clone(), "std": getattr(self, f"{k}_std").clone()} for k in keys}
+        return {k: {"mean": getattr(self, f"{k}_mean").clone(), "std": getattr(self, f"{k}_std").clone()}
+                for k in self._stat_keys}
 
     def _norm(self, key: str, x: torch.Tensor) -> torch.Tensor:
         return (x - getattr(self, f"{key}_mean")) / getattr(self, f"{key}_std")

@@ -74,8 +74,8 @@ def write_report(out: Path, cfg: Any, plan: Any) -> dict[str, Any]:
     )
     gifs = "\n".join(f"![{p} rollout]({_rel(v, out)})" for p in PRESETS for v in results[p]["videos"]
                      if v.endswith(".gif"))
-    trained = {p: json.loads((out / "stages" / f"train_{p}.json").read_text()) for p in PRESETS}
-    steps = trained[PRESETS[0]]["step"]  # what the runs did (a resumed run may predate a new plan)
+    # What the runs did (a resumed run may predate a new plan).
+    steps = json.loads((out / "stages" / f"train_{PRESETS[0]}.json").read_text())["step"]
     md = f"""# FEWT quickstart report: {cfg.task}
 
 ACT and FEWT trained from the same scripted demonstrations with the same seed and number of steps,

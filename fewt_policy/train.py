@@ -360,6 +360,11 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
                         collate_fn=_collate, generator=torch.Generator().manual_seed(cfg.seed))
     log = _Logger(out, cfg.tensorboard, start_step) if rank == 0 else None
     params = [p for p in policy.parameters() if p.requires_grad]
+
+    def resume_state() -> dict[str, Any]:  # what every checkpoint carries so that a run can go on from it
+        return dict(step=step, optimizer=optimizer.state_dict(), rng=_rng_state(), best_val=best_val,
+                    train_config=dataclasses.asdict(cfg))
+
     policy.train()
     step = start_step
     t0 = time.perf_counter()
@@ -390,11 +395,9 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
                 if val < best_val:
                     best_val = val
                     if rank == 0:
-                        save_checkpoint(best_path, policy, step=step, val_loss=val, optimizer=optimizer.state_dict(),
-                                        rng=_rng_state(), best_val=best_val, train_config=dataclasses.asdict(cfg))
+                        save_checkpoint(best_path, policy, val_loss=val, **resume_state())
             if rank == 0 and (step % cfg.save_every == 0 or step == cfg.steps):
-                save_checkpoint(last_path, policy, step=step, optimizer=optimizer.state_dict(), rng=_rng_state(),
-                                best_val=best_val, train_config=dataclasses.asdict(cfg))
+                save_checkpoint(last_path, policy, **resume_state())
     finally:
         bar.close()
         if log is not None:

@@ -26,6 +26,12 @@ EE_START_RIGHT = np.array([0.31718881 - 0.1, 0.49999888, 0.29525084, 1.0, 0.0, 0
 LEFT_FINGER = "vx300s_left/10_left_gripper_finger"
 RIGHT_FINGER = "vx300s_right/10_right_gripper_finger"
 TABLE = "table"
+# Both finger geoms of each arm. ACT's rewards check only LEFT_FINGER (left arm) and RIGHT_FINGER
+# (right arm); the new tasks count an object as held when either finger of the arm touches it.
+FINGERS = {
+    "left": (LEFT_FINGER, "vx300s_left/10_right_gripper_finger"),
+    "right": ("vx300s_right/10_left_gripper_finger", RIGHT_FINGER),
+}
 
 JOINT_NAMES = (
     "left_waist", "left_shoulder", "left_elbow", "left_forearm_roll", "left_wrist_angle", "left_wrist_rotate",

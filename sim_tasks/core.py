@@ -33,6 +33,7 @@ from .constants import (
     CAMERAS,
     EE_START_LEFT,
     EE_START_RIGHT,
+    FINGERS,
     N_SUBSTEPS,
     START_ARM_POSE,
     normalize_gripper_position,
@@ -44,6 +45,13 @@ from .geometry import quat_conj, quat_mul, quat_rotate
 logger = logging.getLogger(__name__)
 
 __all__ = ["Task", "BimanualEnv", "BimanualEEEnv", "aloha_assets_dir", "Waypoint", "env_for"]
+
+
+def remove_scene_objects(spec: mujoco.MjSpec) -> None:
+    """Delete the cube of gym-aloha's scene, and its keyframes (their qpos would no longer fit)."""
+    spec.delete(spec.body("box"))
+    for key in list(spec.keys):
+        spec.delete(key)
 
 
 def aloha_assets_dir() -> Path:
@@ -121,9 +129,7 @@ class Task(ABC):
         if ee:
             _fix_mocap_welds(spec, self.weld_solimp)
         if not self.keep_scene_objects:
-            spec.delete(spec.body("box"))
-            for key in list(spec.keys):
-                spec.delete(key)
+            remove_scene_objects(spec)
             self.add_objects(spec)
         return spec
 
@@ -190,15 +196,16 @@ class Task(ABC):
         """
 
 
+_ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate", "left_finger",
+               "right_finger")
+
+
 # Note: the end-effector scenes weld each gripper link to a mocap body without a relative pose, so
 # MuJoCo 3.x derives it from the reference configuration: the mocap point then sits 0.1347 m in
 # front of the gripper link. ACT's scripted waypoints (and its mocap start poses, 0.1 m inside the
 # links' start positions) assume 0.1 m, the centre between the fingers; with 0.1347 m every grasp
 # lands about 3 cm too high and the scripted demos fail (tonyzhaozh/act#45, act-plus-plus#12). We
 # set the relative pose explicitly.
-_ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate", "left_finger",
-               "right_finger")
-
 _WELD_RELPOSE = {
     "vx300s_left/gripper_link": (-0.1, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0),
     "vx300s_right/gripper_link": (0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
@@ -340,6 +347,11 @@ class BimanualEnv(gym.Env):
         """Whether geoms ``a`` and ``b`` touch, in either order."""
         pairs = self.contact_pairs()
         return (a, b) in pairs or (b, a) in pairs
+
+    def gripping(self, geom: str, side: str) -> bool:
+        """Whether either finger of the ``side`` (``"left"``/``"right"``) arm touches ``geom``."""
+        pairs = self.contact_pairs()
+        return any((geom, f) in pairs or (f, geom) in pairs for f in FINGERS[side])
 
     def body_pos(self, name: str) -> np.ndarray:
         """World position of a body."""

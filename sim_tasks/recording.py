@@ -24,7 +24,7 @@ from .episode_io import DatasetError, episode_path, read_episode, read_episode_i
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["RecordConfig", "RecordSummary", "record", "write_video"]
+__all__ = ["RecordConfig", "RecordSummary", "record", "save_frames", "write_video"]
 
 
 @dataclass
@@ -225,20 +225,26 @@ def _collect(result: tuple[int, bool, int, str], missing: list[int], summary: Re
 def write_video(episode_file: str | os.PathLike, out: str | os.PathLike, camera: str | None = None,
                 fps: int = 50, stride: int = 1) -> Path:
     """Write the frames of one recorded episode as an mp4 or gif (by ``out``'s suffix)."""
-    import imageio.v2 as imageio
-
     data = read_episode(episode_file)
     cams: Sequence[str] = list(data["images"])
     camera = camera or cams[0]
     if camera not in data["images"]:
         raise DatasetError(f"{episode_file}: no camera {camera!r}; it has {list(cams)}")
-    frames = np.asarray(data["images"][camera][::stride])
+    return save_frames(data["images"][camera], out, fps=fps, stride=stride)
+
+
+def save_frames(frames: np.ndarray, out: str | os.PathLike, fps: int = 50, stride: int = 1) -> Path:
+    """Write every ``stride``-th of ``frames`` ``(T, H, W, 3)`` uint8, at real time, as an mp4 or gif
+    (by ``out``'s suffix); atomically (temporary file, then rename)."""
+    import imageio.v2 as imageio
+
+    frames = list(np.asarray(frames)[::stride])
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
     if out.suffix.lower() == ".gif":
-        imageio.mimsave(tmp, list(frames), duration=1000 * stride / fps, loop=0)
+        imageio.mimsave(tmp, frames, duration=1000 * stride / fps, loop=0)
     else:
-        imageio.mimsave(tmp, list(frames), fps=fps / stride, macro_block_size=1)
+        imageio.mimsave(tmp, frames, fps=fps / stride, macro_block_size=1)
     os.replace(tmp, out)
     return out

@@ -53,16 +53,18 @@ def _target(kind: str | int, action_dim: int):
     raise ValueError(f"target must be 'first_action' or a joint index; got {kind!r}")
 
 
-METHODS = ("gradcam", "layercam", "hirescam")
+# method -> (pytorch-grad-cam class, label)
+_METHODS = {"gradcam": ("GradCAM", "Grad-CAM"), "layercam": ("LayerCAM", "LayerCAM"),
+            "hirescam": ("HiResCAM", "HiResCAM")}
+METHODS = tuple(_METHODS)
 
 
 def _cam_class(method: str):
     import pytorch_grad_cam as pgc
 
-    classes = {"gradcam": pgc.GradCAM, "layercam": pgc.LayerCAM, "hirescam": pgc.HiResCAM}
-    if method not in classes:
+    if method not in _METHODS:
         raise ValueError(f"unknown CAM method {method!r}; choose from {METHODS}")
-    return classes[method]
+    return getattr(pgc, _METHODS[method][0])
 
 
 def gradcam_maps(policy: FEWTPolicy, obs: dict[str, torch.Tensor], camera: int = 0,
@@ -86,11 +88,9 @@ def gradcam_panel(policies: Sequence[tuple[str, FEWTPolicy]], obs: dict[str, tor
                   camera: int = 0, target: str | int = "first_action", title: str | None = None,
                   method: str = "gradcam") -> Path:
     """Side-by-side panel (paper Fig. 3): the frame, then each policy's heat map over it. Writes a PNG."""
-    import matplotlib
+    from .plots import _plt, _save
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _plt()
     frame = obs[IMAGES][0, camera].permute(1, 2, 0).cpu().numpy()
     fig, axes = plt.subplots(1, len(policies) + 1, figsize=(4.2 * (len(policies) + 1), 3.6), squeeze=False)
     axes = axes[0]
@@ -100,8 +100,7 @@ def gradcam_panel(policies: Sequence[tuple[str, FEWTPolicy]], obs: dict[str, tor
         heat = gradcam_maps(policy, obs, camera, target, method=method)
         ax.imshow(frame)
         im = ax.imshow(heat, cmap="jet", alpha=0.45, vmin=0, vmax=1)
-        label = {"gradcam": "Grad-CAM", "layercam": "LayerCAM", "hirescam": "HiResCAM"}[method]
-        ax.set_title(f"{name}: {label}" + (" (no positive evidence)" if heat.max() <= 0 else ""))
+        ax.set_title(f"{name}: {_METHODS[method][1]}" + (" (no positive evidence)" if heat.max() <= 0 else ""))
     for ax in axes:
         ax.set_xticks([])
         ax.set_yticks([])
@@ -109,8 +108,6 @@ def gradcam_panel(policies: Sequence[tuple[str, FEWTPolicy]], obs: dict[str, tor
     cbar.set_label("relevance (normalised)")
     what = "first predicted action (L2 norm)" if target == "first_action" else f"joint {target} of the first action"
     fig.suptitle(title or f"{method} of the {what}, backbone layer4")
-    from .plots import _save
-
     return _save(fig, out)
 
 

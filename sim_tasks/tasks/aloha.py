@@ -107,13 +107,13 @@ class Insertion(Task):
     The scripted policy keeps ACT's timing and gripper pitch, with three changes that MuJoCo 3.x
     needs (ACT's own waypoints give 0% here):
 
-    - The grasps aim so that the finger pads close on the middle of each object: pitched 60 deg,
-      the pads meet 3.5 cm behind the mocap point on the peg and 1.7 cm on the socket (measured
-      from the finger contacts). ACT's targets leave the peg held 5 cm off its centre, where it
-      pivots between the fingers.
+    - The grasps aim so that the finger pads close near the middle of each object: pitched
+      60 deg, the pads do not close at the mocap point, so the targets are shifted 3.5 cm (peg)
+      and 1.7 cm (socket) along x (tuned from the finger contacts). With ACT's targets the
+      contacts sat 3.5-5.8 cm from the peg's centre, where it pivots between the fingers.
     - The plan continues from the joint-position replay's state once both objects are in the air
       (:attr:`sync_at`): a grasp replayed through position control leaves each object a few
-      millimetres (up to 2.4 cm at the peg's tip) from where the mocap rollout held it, more than
+      millimetres from where the mocap rollout held it (1.1-1.4 cm at the peg's tip), more than
       the socket's 8 mm clearance.
     - From there the peg is servoed every step, from the measured poses: turned onto the socket's
       axis, brought to 3 cm in front of the opening, pushed in once it is within 3 mm and 3 deg of

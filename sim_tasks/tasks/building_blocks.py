@@ -12,15 +12,21 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from ..constants import LEFT_FINGER, RIGHT_FINGER, TABLE
+from ..constants import RIGHT_FINGER, TABLE
 from ..core import Task
 from ..geometry import quat_axis_angle, quat_mul
 from .aloha import _uniform_pose, _wp
 
-__all__ = ["BuildingBlocks", "add_free_box"]
+__all__ = ["BuildingBlocks", "add_free_box", "add_locked_body", "add_target_pad", "set_inertia"]
 
 HALF = 0.02  # half edge of the stacked blocks (as ACT's cube)
 BASE_HALF = 0.03
+
+
+def set_inertia(body: mujoco.MjsBody, mass: float, inertia, ipos=(0.0, 0.0, 0.0)) -> None:
+    """Give ``body`` an explicit mass and diagonal inertia at ``ipos`` (its frame's origin by default)."""
+    inertia = [inertia] * 3 if np.isscalar(inertia) else list(inertia)
+    body.mass, body.ipos, body.inertia, body.explicitinertial = mass, list(ipos), inertia, True
 
 
 def add_free_box(spec: mujoco.MjSpec, name: str, half: float | tuple[float, float, float], rgba, mass: float = 0.05):
@@ -31,10 +37,7 @@ def add_free_box(spec: mujoco.MjSpec, name: str, half: float | tuple[float, floa
     size = [half] * 3 if np.isscalar(half) else list(half)
     body = spec.worldbody.add_body(name=name, pos=[0, 0.5, 0.05])
     body.add_freejoint(name=f"{name}_joint")
-    body.mass = mass
-    body.ipos = [0, 0, 0]
-    body.inertia = [0.002, 0.002, 0.002]
-    body.explicitinertial = True
+    set_inertia(body, mass, 0.002)
     body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, size=size, rgba=rgba, condim=4,
                   solimp=[2, 1, 0.01, 0.5, 2], solref=[0.01, 1], friction=[1, 0.005, 0.0001])
     return body
@@ -47,7 +50,7 @@ def add_locked_body(spec: mujoco.MjSpec, name: str, mass: float = 1.0, pos=(0, 0
     for axis in axes:
         vec = {"x": [1, 0, 0], "y": [0, 1, 0]}[axis]
         body.add_joint(name=f"{name}_{axis}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=vec, damping=1e4, armature=10)
-    body.mass, body.ipos, body.inertia, body.explicitinertial = mass, [0, 0, 0], [0.01] * 3, True
+    set_inertia(body, mass, 0.01)
     return body
 
 
@@ -66,8 +69,8 @@ class BuildingBlocks(Task):
     stage_names = ("grasp", "place", "place second")
     object_joints = ("base_block_joint", "block_a_joint", "block_b_joint")
     replan_at = (150, 300)
-    # Each placing is planned from the joint replay's grasp (see Task.sync_at): 97/100 seeds
-    # succeed without it, 99/100 with it.
+    # Each placing is planned from the joint replay's grasp (see Task.sync_at): over seeds 0-99,
+    # 99/100 succeed without it, 100/100 with it.
     sync_at = (150, 300)
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
@@ -85,9 +88,9 @@ class BuildingBlocks(Task):
         a, b, base = env.body_pos("block_a"), env.body_pos("block_b"), env.body_pos("base_block")
         touch = env.touching
         a_on_base = touch("block_a", "base_block") and a[2] > base[2] + BASE_HALF and not touch("block_a", TABLE)
-        a_free = not (touch("block_a", RIGHT_FINGER) or touch("block_a", "vx300s_right/10_left_gripper_finger"))
+        a_free = not env.gripping("block_a", "right")
         b_on_a = touch("block_b", "block_a") and b[2] > a[2] + HALF and not touch("block_b", TABLE)
-        b_free = not (touch("block_b", LEFT_FINGER) or touch("block_b", "vx300s_left/10_right_gripper_finger"))
+        b_free = not env.gripping("block_b", "left")
         if a_on_base and b_on_a and b_free:
             return 3
         if a_on_base and a_free:

@@ -15,7 +15,7 @@ from ..constants import RIGHT_FINGER, TABLE
 from ..core import Task
 from ..geometry import quat_axis_angle, quat_mul
 from .aloha import _uniform_pose, _wp
-from .building_blocks import add_free_box
+from .building_blocks import add_free_box, set_inertia
 
 __all__ = ["DrawerStorage"]
 
@@ -47,14 +47,14 @@ class DrawerStorage(Task):
         anchor = spec.worldbody.add_body(name="drawer_anchor", pos=[0, 0, 0])
         for axis, name in (([1, 0, 0], "drawer_x"), ([0, 1, 0], "drawer_y")):
             anchor.add_joint(name=name, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis, damping=1e4, armature=10)
-        anchor.mass, anchor.ipos, anchor.inertia, anchor.explicitinertial = 5.0, [0, 0, 0], [0.1] * 3, True
+        set_inertia(anchor, 5.0, 0.1)
         cabinet_y = 2 * INNER + 2 * T + 0.01
         _box(anchor, "cabinet_top", [INNER + 3 * T, INNER + 2 * T, T], [0, cabinet_y, 2 * WALL_H + 3 * T], wood)
         _box(anchor, "cabinet_back", [INNER + 3 * T, T, WALL_H + 2 * T], [0, cabinet_y + INNER + T, WALL_H + T], wood)
         drawer = anchor.add_body(name="drawer", pos=[0, 0, 0])
         drawer.add_joint(name="drawer_slide", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 1, 0],
                          range=[0, 0.14], damping=20)
-        drawer.mass, drawer.ipos, drawer.inertia, drawer.explicitinertial = 0.5, [0, 0, 0], [0.01] * 3, True
+        set_inertia(drawer, 0.5, 0.01)
         _box(drawer, "drawer_floor", [INNER + T, INNER + T, T], [0, 0, T], wood)
         spec.add_exclude(bodyname1="table", bodyname2="drawer")
         spec.add_exclude(bodyname1="table", bodyname2="drawer_anchor")
@@ -78,7 +78,7 @@ class DrawerStorage(Task):
         item = env.body_pos("item")
         centre = self._drawer_center(env)
         touch = env.touching
-        gripped = touch("item", RIGHT_FINGER) or touch("item", "vx300s_right/10_left_gripper_finger")
+        gripped = env.gripping("item", "right")
         inside = (abs(item[0] - centre[0]) < INNER and abs(item[1] - centre[1]) < INNER
                   and item[2] < centre[2] + 2 * WALL_H + HALF)
         if inside and touch("item", "drawer_floor") and not gripped:

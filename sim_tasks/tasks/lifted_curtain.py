@@ -17,11 +17,11 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from ..constants import LEFT_FINGER, TABLE
+from ..constants import TABLE
 from ..core import Task
 from ..geometry import quat_axis_angle, quat_mul
 from .aloha import _uniform_pose, _wp
-from .building_blocks import add_free_box, add_target_pad
+from .building_blocks import add_free_box, add_target_pad, set_inertia
 
 __all__ = ["LiftedCurtain"]
 
@@ -39,8 +39,8 @@ class LiftedCurtain(Task):
     stage_names = ("lifted", "grasp", "place")
     object_joints = ("item_joint", "curtain_x", "curtain_hinge", "target_x", "target_y")
     replan_at = (275,)
-    # The lift and the placing continue from the joint replay's grasp (see Task.sync_at): 97/100
-    # seeds succeed without it, 99/100 with it.
+    # The lift and the placing continue from the joint replay's grasp (see Task.sync_at): over
+    # seeds 0-99, 97/100 succeed without it, 99/100 with it.
     sync_at = (262,)
     # A compliant weld: swinging the hinged curtain along its arc with the stiff default succeeds in
     # 66/100 seeds, with this one 99/100 (see the note above core._fix_mocap_welds).
@@ -50,7 +50,7 @@ class LiftedCurtain(Task):
         add_free_box(spec, "item", HALF, [0.9, 0.1, 0.1, 1])
         frame = spec.worldbody.add_body(name="curtain_frame", pos=[0, 0.5, 0])
         frame.add_joint(name="curtain_x", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[1, 0, 0], damping=1e4, armature=10)
-        frame.mass, frame.ipos, frame.inertia, frame.explicitinertial = 2.0, [0, 0, 0], [0.1] * 3, True
+        set_inertia(frame, 2.0, 0.1)
         grey = [0.6, 0.6, 0.65, 1]
         frame.add_geom(name="curtain_bar", type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[0, -0.13, BAR_Z, 0, 0.13, BAR_Z],
                        size=[0.008, 0, 0], rgba=grey, contype=0, conaffinity=0)
@@ -61,7 +61,7 @@ class LiftedCurtain(Task):
         panel = frame.add_body(name="curtain", pos=[0, 0, BAR_Z])
         panel.add_joint(name="curtain_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0],
                         range=[-2.2, 0.05], limited=mujoco.mjtLimited.mjLIMITED_TRUE, damping=0.05)
-        panel.mass, panel.ipos, panel.inertia, panel.explicitinertial = 0.08, [0, 0, -DROP / 2], [4e-4] * 3, True
+        set_inertia(panel, 0.08, 4e-4, ipos=(0, 0, -DROP / 2))
         panel.add_geom(name="curtain_panel", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.003, 0.11, DROP / 2],
                        pos=[0, 0, -DROP / 2], rgba=[0.55, 0.15, 0.5, 1])
         panel.add_geom(name="curtain_knob", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.012, 0.02, 0.015],
@@ -80,7 +80,7 @@ class LiftedCurtain(Task):
     def stage(self, env) -> int:
         item, pad = env.body_pos("item"), env.body_pos("target")
         touch = env.touching
-        gripped = touch("item", LEFT_FINGER) or touch("item", "vx300s_left/10_right_gripper_finger")
+        gripped = env.gripping("item", "left")
         on_pad = abs(item[0] - pad[0]) < PAD[0] and abs(item[1] - pad[1]) < PAD[1] and item[2] < HALF + 0.005
         if on_pad and not gripped and touch("item", TABLE):
             return 3

@@ -21,8 +21,10 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from ..core import BimanualEnv, aloha_assets_dir
+from ..constants import LEFT_FINGER, RIGHT_FINGER, TABLE
+from ..core import BimanualEnv, aloha_assets_dir, remove_scene_objects
 from .aloha import TransferCube
+from .building_blocks import set_inertia
 
 __all__ = ["MobileTransferCube", "MobileBimanualEnv"]
 
@@ -44,9 +46,7 @@ class MobileTransferCube(TransferCube):
             raise ValueError("mobile_transfer_cube has no end-effector variant: its script plans the arm motion in "
                              "TransferCube's end-effector scene, relative to the base")
         rig = mujoco.MjSpec.from_file(str(aloha_assets_dir() / self.joint_xml))
-        rig.delete(rig.body("box"))
-        for key in list(rig.keys):
-            rig.delete(key)
+        remove_scene_objects(rig)
         rig.compile()  # resolves the rig's own keyframe bookkeeping before it is attached
         spec = mujoco.MjSpec()
         spec.visual.global_.offwidth, spec.visual.global_.offheight = 640, 480
@@ -56,7 +56,7 @@ class MobileTransferCube(TransferCube):
                                   ("base_y", [0, 1, 0], mujoco.mjtJoint.mjJNT_SLIDE),
                                   ("base_yaw", [0, 0, 1], mujoco.mjtJoint.mjJNT_HINGE)):
             base.add_joint(name=name, type=jtype, axis=axis, damping=5.0)
-        base.mass, base.ipos, base.inertia, base.explicitinertial = 30.0, [0, 0, 0], [2.0, 2.0, 2.0], True
+        set_inertia(base, 30.0, 2.0)
         base.add_site(name="imu", pos=[0, 0.5, -0.05], size=[0.01, 0, 0])
         base.add_geom(name="chassis", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.55, 0.08, 0.02], pos=[0, 0.5, -0.06],
                       rgba=[0.15, 0.15, 0.18, 1], contype=0, conaffinity=0)
@@ -69,7 +69,7 @@ class MobileTransferCube(TransferCube):
         # ACT's cube (gym-aloha's transfer-cube XML values).
         box = spec.worldbody.add_body(name="box", pos=[0.2, 0.5, 0.05])
         box.add_freejoint(name="red_box_joint").frictionloss = 0.01
-        box.mass, box.ipos, box.inertia, box.explicitinertial = 0.05, [0, 0, 0], [0.002] * 3, True
+        set_inertia(box, 0.05, 0.002)
         box.add_geom(name="red_box", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.02] * 3, rgba=[1, 0, 0, 1], condim=4,
                      solimp=[2, 1, 0.01, 0.5, 2], solref=[0.01, 1], friction=[1, 0.005, 0.0001])
         for name in BASE_JOINTS:
@@ -84,13 +84,12 @@ class MobileTransferCube(TransferCube):
                         objtype=mujoco.mjtObj.mjOBJ_SITE, objname="imu")
         return spec
 
-
     def stage(self, env) -> int:
         # Note: TransferCube's stages, with contacts checked in either order: this scene's geom order
         # differs from gym-aloha's, and there is no peer implementation to match here.
-        left = env.touching("red_box", "vx300s_left/10_left_gripper_finger")
-        right = env.touching("red_box", "vx300s_right/10_right_gripper_finger")
-        table = env.touching("red_box", "table")
+        left = env.touching("red_box", LEFT_FINGER)
+        right = env.touching("red_box", RIGHT_FINGER)
+        table = env.touching("red_box", TABLE)
         if left:
             return 4 if not table else 3
         if right:

@@ -15,11 +15,11 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from ..constants import RIGHT_FINGER, TABLE
+from ..constants import FINGERS, TABLE
 from ..core import Task
 from ..geometry import quat_axis_angle, quat_mul, yaw_quat
 from .aloha import _wp
-from .building_blocks import add_target_pad
+from .building_blocks import add_target_pad, set_inertia
 
 __all__ = ["StripTransfer"]
 
@@ -62,7 +62,7 @@ class StripTransfer(Task):
                     body.add_joint(name=f"strip_{i}_{ax}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=axis,
                                    pos=[-SEG, 0, 0], stiffness=0.02, damping=0.005, range=[-1.2, 1.2],
                                    limited=mujoco.mjtLimited.mjLIMITED_TRUE)
-            body.mass, body.ipos, body.inertia, body.explicitinertial = 0.01, [0, 0, 0], [2e-6] * 3, True
+            set_inertia(body, 0.01, 2e-6)
             body.add_geom(name=f"strip_{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[SEG, WIDTH, THICK],
                           rgba=orange, condim=4, solimp=[2, 1, 0.01, 0.5, 2], solref=[0.01, 1],
                           friction=[2, 0.01, 0.0001])  # a rubbery strip
@@ -90,7 +90,7 @@ class StripTransfer(Task):
         pad = env.body_pos("target")
         pairs = env.contact_pairs()
         names = {f"strip_{i}" for i in range(N_SEG)}
-        fingers = {RIGHT_FINGER, "vx300s_right/10_left_gripper_finger"}
+        fingers = set(FINGERS["right"])
         gripped = any((a in names and b in fingers) or (b in names and a in fingers) for a, b in pairs)
         on_table = any((a in names and b == TABLE) or (b in names and a == TABLE) for a, b in pairs)
         over = np.mean((np.abs(segs[:, 0] - pad[0]) < PAD[0]) & (np.abs(segs[:, 1] - pad[1]) < PAD[1]))
