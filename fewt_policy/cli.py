@@ -71,8 +71,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     cfg = TrainConfig(
         data=args.data, preset=args.preset, scale=args.scale, steps=args.steps, out=args.out, seed=args.seed,
-        batch_size=args.batch_size, val_every=args.val_every, save_every=args.save_every, log_every=args.log_every,
-        num_workers=args.workers, bf16=args.bf16, compile=args.compile, device=args.device, resume=args.resume,
+        batch_size=args.batch_size, val_every=args.val_every, save_every=args.save_every, keep_every=args.keep_every,
+        log_every=args.log_every, num_workers=args.workers, bf16=args.bf16, channels_last=args.channels_last,
+        compile=args.compile, device=args.device, resume=args.resume,
         overrides=dict(args.set or []),
     )
     summary = train(cfg)
@@ -188,17 +189,22 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train", help="train a preset on ACT-layout HDF5 episodes")
     p.add_argument("--preset", default="fewt", choices=sorted(PRESETS))
-    p.add_argument("--scale", default="full", choices=sorted(SCALES))
+    p.add_argument("--scale", default="full", choices=sorted(SCALES),
+                   help="; ".join(f"{k}: {v.description}" for k, v in SCALES.items()))
     p.add_argument("--data", required=True, help="directory of episode_*.hdf5")
-    p.add_argument("--steps", type=int, required=True)
+    p.add_argument("--steps", type=int, default=None, help="gradient steps (default: the scale's recipe)")
     p.add_argument("--out", default="runs/train")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--val-every", type=int, default=500)
     p.add_argument("--save-every", type=int, default=500)
+    p.add_argument("--keep-every", type=int, default=None, help="also keep OUT/step_<n>.pt every N steps")
     p.add_argument("--log-every", type=int, default=10)
     p.add_argument("--workers", type=int, default=0, help="DataLoader workers")
-    p.add_argument("--bf16", action="store_true", help="bfloat16 autocast")
+    p.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None,
+                   help="bfloat16 autocast (default: the scale's recipe)")
+    p.add_argument("--channels-last", action=argparse.BooleanOptionalAction, default=None,
+                   help="NHWC backbone (default: the scale's recipe)")
     p.add_argument("--compile", action="store_true", help="torch.compile the network")
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")

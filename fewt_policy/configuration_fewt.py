@@ -6,10 +6,12 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["FEWTConfig", "BACKBONE_ATTN", "ATTN_PLACEMENTS"]
+__all__ = ["FEWTConfig", "BACKBONE_ATTN", "ATTN_PLACEMENTS", "BACKBONE_NORMS", "LR_SCHEDULES"]
 
 BACKBONE_ATTN = ("none", "ema", "fe_ema")
 ATTN_PLACEMENTS = ("layer4", "blocks")
+BACKBONE_NORMS = ("auto", "frozen_batchnorm", "batchnorm", "groupnorm")
+LR_SCHEDULES = ("constant", "cosine")
 
 
 @dataclass
@@ -30,6 +32,26 @@ class FEWTConfig:
         backbone: timm model name of the image backbone (a ResNet).
         pretrained_backbone: Load ImageNet weights through timm (needs internet); random init by
             default.
+        backbone_norm: Normalisation layers of the backbone.
+
+            - ``"frozen_batchnorm"``: ACT's choice. BatchNorm with its statistics and affine terms
+              fixed at the loaded values. Only meaningful with ``pretrained_backbone=True``: on
+              random weights it is an identity (running mean 0, variance 1) and, since timm
+              zero-initialises the last scale of every residual block, it freezes every residual
+              branch at exactly zero, so the branch convolutions never receive a gradient and the
+              backbone is a 7x7 stem plus three 1x1 shortcuts. That combination raises a
+              ValueError, as does any frozen scale that is zero.
+            - ``"batchnorm"``: ordinary trainable BatchNorm (batch statistics in training, running
+              statistics in evaluation).
+            - ``"groupnorm"``: GroupNorm with ``C // 16`` groups in place of every BatchNorm, as
+              Diffusion Policy and LeRobot's diffusion policy train ResNets from scratch;
+              independent of the batch. No ImageNet weights exist for it (raises with
+              ``pretrained_backbone=True``).
+            - ``"auto"`` (default): ``"frozen_batchnorm"`` with pretrained weights, else
+              ``"groupnorm"``: as fast as trainable BatchNorm in bf16 on this project's CPU
+              (docs/benchmarks.md), free of BatchNorm's train/eval statistics gap at batch 8 on
+              highly correlated frames, and the norm whose closed-loop success was measured
+              (docs/results.md).
         backbone_attn: ``"none"``, ``"ema"`` or ``"fe_ema"``: the freqattn block in the backbone.
         backbone_attn_placement: ``"layer4"``: one block after ``layer4`` (matches Table I's
             parameter deltas); ``"blocks"``: one in every residual block, through timm's
@@ -64,6 +86,12 @@ class FEWTConfig:
         weight_decay: AdamW weight decay.
         batch_size: Training batch size.
         grad_clip_norm: Gradient-norm clipping (``None``: off, as ACT; LeRobot uses 10).
+        lr_schedule: ``"constant"`` (ACT) or ``"cosine"``: cosine decay to 0 over the run's steps
+            after the warm-up.
+        lr_warmup_steps: Linear warm-up steps from 0 to the learning rate.
+        augment_shift: Training-time image augmentation: every image is shifted by a random
+            offset of up to this many pixels in each direction (edge-replicated padding, then a
+            crop back to the input size; DrQ's random shift). 0 (ACT) disables it.
     """
 
     # Inputs and outputs.
@@ -77,6 +105,7 @@ class FEWTConfig:
     # Vision backbone.
     backbone: str = "resnet18"
     pretrained_backbone: bool = False
+    backbone_norm: str = "auto"
     backbone_attn: str = "none"
     backbone_attn_placement: str = "layer4"
     backbone_attn_factor: int = 32
@@ -113,6 +142,9 @@ class FEWTConfig:
     weight_decay: float = 1e-4
     batch_size: int = 8
     grad_clip_norm: float | None = None
+    lr_schedule: str = "constant"
+    lr_warmup_steps: int = 0
+    augment_shift: int = 0
 
     # Free-form note (e.g. the preset name); does not affect the model.
     name: str = field(default="custom", compare=False)
@@ -136,6 +168,19 @@ class FEWTConfig:
             raise ValueError(f"FEWTConfig.image_size must be (H, W) with H, W >= 32; got {self.image_size!r}")
         if self.backbone_attn not in BACKBONE_ATTN:
             raise ValueError(f"FEWTConfig.backbone_attn must be one of {BACKBONE_ATTN}; got {self.backbone_attn!r}")
+        if self.backbone_norm not in BACKBONE_NORMS:
+            raise ValueError(f"FEWTConfig.backbone_norm must be one of {BACKBONE_NORMS}; got {self.backbone_norm!r}")
+        if self.backbone_norm == "frozen_batchnorm" and not self.pretrained_backbone:
+            raise ValueError(
+                "FEWTConfig.backbone_norm='frozen_batchnorm' needs pretrained_backbone=True: on random weights "
+                "frozen BatchNorm is an identity and freezes timm's zero-initialised residual scales at 0, so the "
+                "residual branches can never learn; use 'batchnorm', 'groupnorm' or 'auto'"
+            )
+        if self.backbone_norm == "groupnorm" and self.pretrained_backbone:
+            raise ValueError(
+                "FEWTConfig.backbone_norm='groupnorm' has no ImageNet weights to load (they were trained with "
+                "BatchNorm); use 'frozen_batchnorm', 'batchnorm' or 'auto' with pretrained_backbone=True"
+            )
         if self.backbone_attn_placement not in ATTN_PLACEMENTS:
             raise ValueError(
                 f"FEWTConfig.backbone_attn_placement must be one of {ATTN_PLACEMENTS}; "
@@ -183,6 +228,16 @@ class FEWTConfig:
                 raise ValueError(f"FEWTConfig.{name} must be a non-negative number; got {value!r}")
         if self.grad_clip_norm is not None and self.grad_clip_norm <= 0:
             raise ValueError(f"FEWTConfig.grad_clip_norm must be positive or None; got {self.grad_clip_norm!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"FEWTConfig.lr_schedule must be one of {LR_SCHEDULES}; got {self.lr_schedule!r}")
+        for name in ("lr_warmup_steps", "augment_shift"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise ValueError(f"FEWTConfig.{name} must be a non-negative int; got {value!r}")
+        if 2 * self.augment_shift >= min(self.image_size):
+            raise ValueError(
+                f"FEWTConfig.augment_shift={self.augment_shift} must be below half the image size {self.image_size}"
+            )
 
     @property
     def encoder_ts_dwt_layers(self) -> tuple[int, ...]:
@@ -190,6 +245,13 @@ class FEWTConfig:
         if not self.ts_dwt:
             return ()
         return self.ts_dwt_layers if self.ts_dwt_layers is not None else (self.n_encoder_layers - 1,)
+
+    @property
+    def resolved_backbone_norm(self) -> str:
+        """The backbone norm actually built: ``"auto"`` resolved against ``pretrained_backbone``."""
+        if self.backbone_norm != "auto":
+            return self.backbone_norm
+        return "frozen_batchnorm" if self.pretrained_backbone else "groupnorm"
 
     @property
     def decoder_layers_run(self) -> int:

@@ -30,6 +30,7 @@ from collections.abc import Mapping
 from functools import partial
 
 import torch
+import torch.nn.functional as F
 from einops import rearrange, repeat
 from torch import nn
 
@@ -43,10 +44,12 @@ logger = logging.getLogger(__name__)
 __all__ = [
     "FEWT",
     "FEWTPolicy",
-    "FrozenBatchNorm2d",
     "SinePositionEmbedding2d",
     "TemporalEnsembler",
-    "freeze_batchnorm",
+    "build_backbone",
+    "check_frozen_scales",
+    "group_norm",
+    "random_shift",
     "sinusoid_table",
 ]
 
@@ -55,41 +58,45 @@ __all__ = [
 # helpers
 
 
-class FrozenBatchNorm2d(nn.Module):
-    """BatchNorm2d whose statistics and affine terms are fixed buffers, as ACT's backbone."""
+def group_norm(num_channels: int, device=None, dtype=None, **_: object) -> nn.GroupNorm:
+    """GroupNorm with ``C // 16`` groups of 16 channels, as Diffusion Policy's from-scratch ResNets.
 
-    def __init__(self, num_features: int, eps: float = 1e-5) -> None:
-        super().__init__()
-        self.eps = eps
-        self.register_buffer("weight", torch.ones(num_features))
-        self.register_buffer("bias", torch.zeros(num_features))
-        self.register_buffer("running_mean", torch.zeros(num_features))
-        self.register_buffer("running_var", torch.ones(num_features))
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Normalise ``x`` of shape ``(B, C, H, W)``."""
-        scale = self.weight * (self.running_var + self.eps).rsqrt()
-        shift = self.bias - self.running_mean * scale
-        return x * scale[None, :, None, None] + shift[None, :, None, None]
+    Takes timm's ``norm_layer(channels, ...)`` call (``device``/``dtype`` honoured, other keyword
+    arguments such as ``act_layer`` ignored).
+    """
+    return nn.GroupNorm(max(1, num_channels // 16), num_channels, device=device, dtype=dtype)
 
 
-def freeze_batchnorm(module: nn.Module) -> nn.Module:
-    """Replace every BatchNorm2d in ``module`` by a :class:`FrozenBatchNorm2d` with its values."""
-    if isinstance(module, nn.BatchNorm2d):
-        frozen = FrozenBatchNorm2d(module.num_features, module.eps)
-        with torch.no_grad():
-            if module.affine:
-                frozen.weight.copy_(module.weight)
-                frozen.bias.copy_(module.bias)
-            if module.running_mean is not None:
-                frozen.running_mean.copy_(module.running_mean)
-                frozen.running_var.copy_(module.running_var)
-        return frozen
-    for name, child in module.named_children():
-        new = freeze_batchnorm(child)
-        if new is not child:
-            setattr(module, name, new)
-    return module
+def check_frozen_scales(module: nn.Module) -> None:
+    """Raise a ValueError naming every frozen BatchNorm of ``module`` whose scale is all zero.
+
+    A frozen zero scale outputs a constant, so the branch in front of it never gets a gradient.
+    """
+    from torchvision.ops.misc import FrozenBatchNorm2d
+
+    dead = [name for name, m in module.named_modules()
+            if isinstance(m, FrozenBatchNorm2d) and not bool(m.weight.abs().sum() > 0)]
+    if dead:
+        raise ValueError(
+            f"frozen BatchNorm with an all-zero scale in {dead}: the layers feeding them can never learn; "
+            "use backbone_norm='batchnorm' or 'groupnorm' (or pretrained weights)"
+        )
+
+
+def random_shift(images: torch.Tensor, shift: int) -> torch.Tensor:
+    """DrQ's random-shift augmentation of ``(B, N, 3, H, W)`` images, each image on its own.
+
+    Every image is padded by ``shift`` pixels on each side (edge replicated) and cropped back to
+    ``H x W`` at a random offset, i.e. translated by up to ``shift`` pixels along each axis. Draws
+    from torch's global generator, so a seeded run is reproducible and resumes exactly.
+    """
+    if shift <= 0:
+        return images
+    b, n, c, h, w = images.shape
+    flat = F.pad(images.flatten(0, 1), (shift, shift, shift, shift), mode="replicate")
+    offsets = torch.randint(0, 2 * shift + 1, (flat.shape[0], 2)).tolist()
+    crops = [img[:, dy : dy + h, dx : dx + w] for img, (dy, dx) in zip(flat, offsets)]
+    return rearrange(torch.stack(crops), "(b n) c h w -> b n c h w", b=b, n=n)
 
 
 def sinusoid_table(n_positions: int, dim: int) -> torch.Tensor:
@@ -199,17 +206,24 @@ class DecoderLayer(nn.Module):
 
 
 def build_backbone(config: FEWTConfig) -> nn.Module:
-    """A timm ResNet feature extractor with frozen BatchNorm and the configured attention block."""
+    """A timm ResNet feature extractor with the configured norm (see ``FEWTConfig.backbone_norm``)
+    and attention block."""
     import timm
+    from timm.layers import freeze_batch_norm_2d
 
     attn_cls = {"ema": EMA, "fe_ema": FEEMA}.get(config.backbone_attn)
+    norm = config.resolved_backbone_norm
     kwargs: dict = dict(pretrained=config.pretrained_backbone, num_classes=0, global_pool="")
+    if norm == "groupnorm":
+        kwargs["norm_layer"] = group_norm
     if attn_cls is not None and config.backbone_attn_placement == "blocks":
         kwargs["block_args"] = dict(attn_layer=partial(attn_cls, factor=config.backbone_attn_factor))
         if config.pretrained_backbone:
             kwargs["pretrained_strict"] = False  # the attention weights are new
     backbone = timm.create_model(config.backbone, **kwargs)
-    backbone = freeze_batchnorm(backbone)
+    if norm == "frozen_batchnorm":
+        backbone = freeze_batch_norm_2d(backbone)
+        check_frozen_scales(backbone)
     if attn_cls is not None and config.backbone_attn_placement == "layer4":
         insert_block(backbone, "layer4", attn_cls(backbone.num_features, factor=config.backbone_attn_factor))
     return backbone
@@ -512,6 +526,8 @@ class FEWTPolicy(nn.Module):
         """
         self.validate(batch, training=True)
         qpos, images, imu = self._prepare(batch)
+        if self.training and self.config.augment_shift:
+            images = random_shift(images, self.config.augment_shift)
         target = self._norm(ACTIONS, batch[ACTIONS].float())
         is_pad = batch[IS_PAD]
         pred, (mu, logvar) = self.model(qpos, images, imu, target, is_pad)

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any
 
 from .configuration_fewt import FEWTConfig
 from .modeling_fewt import FEWTPolicy
 
-__all__ = ["PRESETS", "SCALES", "make_config", "make_policy"]
+__all__ = ["PRESETS", "SCALES", "Scale", "make_config", "make_policy"]
 
 # Note: `act` uses one decoder layer, as LeRobot: ACT's code builds 7 but reads the first one's
 # output (tonyzhaozh/act#25). `act_original` keeps all 7 (83.9 M parameters) and reads layer 1.
@@ -24,20 +27,60 @@ PRESETS: dict[str, FEWTConfig] = {
     "fewt_imu": FEWTConfig(name="fewt_imu", backbone_attn="fe_ema", ts_dwt=True, use_imu=True, action_dim=16, **_ACT),
 }
 
-# Scales are override sets any preset can take. `cpu` trains on a 2-core machine: 120x160 images
-# (ResNet18 layer4 gives 4x5 tokens per camera), width 128, 2+2 encoder layers, and a 10x larger
-# learning rate for runs of hundreds rather than tens of thousands of steps.
-SCALES: dict[str, dict[str, Any]] = {
-    "full": {},
-    "cpu": dict(
-        image_size=(120, 160),
-        hidden_dim=128,
-        n_heads=4,
-        dim_feedforward=512,
-        n_encoder_layers=2,
-        n_vae_encoder_layers=2,
-        lr=1e-4,
-        lr_backbone=1e-4,
+@dataclass(frozen=True)
+class Scale:
+    """A whole training recipe that any preset can take.
+
+    Args:
+        policy: ``FEWTConfig`` overrides: resolution, widths, learning rates and schedule,
+            augmentation, and the inference mode the checkpoint is evaluated with.
+        steps: Gradient steps of a run (``fewt train --steps`` overrides).
+        bf16: bfloat16 autocast in training.
+        channels_last: NHWC backbone in training.
+        description: One line for ``--help`` and the docs.
+    """
+
+    policy: Mapping[str, Any]
+    steps: int
+    bf16: bool = False
+    channels_last: bool = False
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "policy", MappingProxyType(dict(self.policy)))
+        if not isinstance(self.steps, int) or self.steps <= 0:
+            raise ValueError(f"Scale.steps must be a positive int; got {self.steps!r}")
+        FEWTConfig().replace(**self.policy)  # every override names a field and validates
+
+
+# `full` is ACT's recipe at 480x640 (10k steps of batch 8, constant lr 1e-5, chunk queue).
+# `cpu` trains from scratch on a 2-core CPU in about an hour (measured in docs/results.md):
+# 120x160 images (ResNet18 layer4 gives 4x5 tokens per camera), width 128, 2+2 encoder layers,
+# a 20x larger learning rate with warm-up and cosine decay, random-shift augmentation, bf16
+# autocast (AMX), and ACT's temporal ensembling at evaluation.
+SCALES: dict[str, Scale] = {
+    "full": Scale(policy={}, steps=10_000, description="ACT's settings: 480x640, width 512, 10k steps"),
+    "cpu": Scale(
+        policy=dict(
+            image_size=(120, 160),
+            hidden_dim=128,
+            n_heads=4,
+            dim_feedforward=512,
+            n_encoder_layers=2,
+            n_vae_encoder_layers=2,
+            lr=2e-4,
+            lr_backbone=2e-4,
+            lr_schedule="cosine",
+            lr_warmup_steps=500,
+            grad_clip_norm=10.0,
+            augment_shift=4,
+            temporal_ensemble_coeff=0.01,
+            n_action_steps=1,
+        ),
+        steps=12_000,
+        bf16=True,
+        channels_last=True,
+        description="from scratch on a 2-core CPU: 120x160, width 128, bf16, about an hour",
     ),
 }
 
@@ -49,7 +92,7 @@ def make_config(preset: str, scale: str = "full", **overrides: Any) -> FEWTConfi
     if scale not in SCALES:
         raise ValueError(f"unknown scale {scale!r}; choose from {sorted(SCALES)}")
     config = PRESETS[preset]
-    merged = {**SCALES[scale], **overrides}
+    merged = {**SCALES[scale].policy, **overrides}
     return config.replace(**merged)
 
 

@@ -31,11 +31,11 @@ from freqattn import FEEMA
 from .configuration_fewt import FEWTConfig
 from .dataset import ChunkSampler, EpisodeDataset, compute_norm_stats, list_episodes, split_episodes
 from .modeling_fewt import FEWTPolicy
-from .presets import make_config
+from .presets import SCALES, make_config
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["TrainConfig", "train", "save_checkpoint", "load_checkpoint", "load_policy", "alpha_values",
+__all__ = ["TrainConfig", "train", "lr_factor", "save_checkpoint", "load_checkpoint", "load_policy", "alpha_values",
            "CheckpointError", "CHECKPOINT_FORMAT"]
 
 CHECKPOINT_FORMAT = 1
@@ -52,8 +52,8 @@ class TrainConfig:
     Args:
         data: Directory of ``episode_*.hdf5`` files.
         preset: Policy preset (see ``fewt_policy.PRESETS``).
-        scale: ``"full"`` or ``"cpu"``.
-        steps: Total gradient steps.
+        scale: ``"full"`` or ``"cpu"``: the recipe (policy overrides, steps, precision).
+        steps: Total gradient steps (``None``: the scale's).
         out: Run directory (checkpoints, ``metrics.csv``, TensorBoard events, ``config.json``).
         seed: Seed of initialisation, sampling, dropout and the CVAE noise.
         batch_size: Per-process batch size (``None``: the policy config's).
@@ -61,9 +61,12 @@ class TrainConfig:
         val_every: Validate (and save ``best.pt`` if better) every this many steps.
         val_batches: Validation batches per validation (fixed samples).
         save_every: Write ``last.pt`` every this many steps (and at the end).
+        keep_every: Also keep ``step_<n>.pt`` every this many steps (``None``: off), e.g. to
+            evaluate success along training.
         log_every: Log scalars every this many steps.
         num_workers: DataLoader workers.
-        bf16: bfloat16 autocast.
+        bf16: bfloat16 autocast (``None``: the scale's).
+        channels_last: Backbone weights and activations in NHWC (``None``: the scale's).
         compile: ``torch.compile`` the network.
         device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
         resume: Continue from ``out/last.pt``.
@@ -75,7 +78,7 @@ class TrainConfig:
     data: str
     preset: str = "fewt"
     scale: str = "full"
-    steps: int = 10_000
+    steps: int | None = None
     out: str = "runs/train"
     seed: int = 0
     batch_size: int | None = None
@@ -83,9 +86,11 @@ class TrainConfig:
     val_every: int = 500
     val_batches: int = 4
     save_every: int = 500
+    keep_every: int | None = None
     log_every: int = 10
     num_workers: int = 0
-    bf16: bool = False
+    bf16: bool | None = None
+    channels_last: bool | None = None
     compile: bool = False
     device: str = "auto"
     resume: bool = False
@@ -94,10 +99,20 @@ class TrainConfig:
     tensorboard: bool = True
 
     def __post_init__(self) -> None:
+        if self.scale not in SCALES:
+            raise ValueError(f"TrainConfig.scale must be one of {sorted(SCALES)}; got {self.scale!r}")
+        if self.steps is None:
+            self.steps = SCALES[self.scale].steps
+        if self.bf16 is None:
+            self.bf16 = SCALES[self.scale].bf16
+        if self.channels_last is None:
+            self.channels_last = SCALES[self.scale].channels_last
         for name in ("steps", "val_every", "val_batches", "save_every", "log_every"):
             value = getattr(self, name)
             if not isinstance(value, int) or value <= 0:
                 raise ValueError(f"TrainConfig.{name} must be a positive int; got {value!r}")
+        if self.keep_every is not None and (not isinstance(self.keep_every, int) or self.keep_every <= 0):
+            raise ValueError(f"TrainConfig.keep_every must be a positive int or None; got {self.keep_every!r}")
         if self.batch_size is not None and (not isinstance(self.batch_size, int) or self.batch_size <= 0):
             raise ValueError(f"TrainConfig.batch_size must be a positive int or None; got {self.batch_size!r}")
         if self.num_workers < 0:
@@ -194,6 +209,18 @@ def alpha_values(model: torch.nn.Module) -> dict[str, float]:
 
 # ----------------------------------------------------------------------------------------------
 # the loop
+
+
+def lr_factor(step: int, total: int, config: FEWTConfig) -> float:
+    """Learning-rate multiplier for the (0-based) step ``step`` of ``total``: linear warm-up, then
+    constant or cosine decay to 0 at ``total``."""
+    warmup = config.lr_warmup_steps
+    if step < warmup:
+        return (step + 1) / warmup
+    if config.lr_schedule == "constant":
+        return 1.0
+    progress = (step - warmup) / max(1, total - warmup)
+    return 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
 
 
 def _dist_info() -> tuple[int, int, int]:
@@ -340,6 +367,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
                                                     indent=2, default=str))
 
     model: torch.nn.Module = policy
+    if cfg.channels_last:  # parameters keep their names and shapes: checkpoints are unchanged
+        policy.model.backbone.to(memory_format=torch.channels_last)
     if cfg.compile:
         # In place, so state-dict keys (and checkpoints) stay those of the plain model; static shapes.
         policy.model.compile(dynamic=False)
@@ -360,6 +389,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
                         collate_fn=_collate, generator=torch.Generator().manual_seed(cfg.seed))
     log = _Logger(out, cfg.tensorboard, start_step) if rank == 0 else None
     params = [p for p in policy.parameters() if p.requires_grad]
+    base_lrs = [g["lr"] for g in policy.parameter_groups()]  # the schedule scales these (stateless: resumes exactly)
 
     def resume_state() -> dict[str, Any]:  # what every checkpoint carries so that a run can go on from it
         return dict(step=step, optimizer=optimizer.state_dict(), rng=_rng_state(), best_val=best_val,
@@ -378,6 +408,9 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
             loss.backward()
             max_norm = pcfg.grad_clip_norm if pcfg.grad_clip_norm is not None else float("inf")
             grad_norm = float(torch.nn.utils.clip_grad_norm_(params, max_norm))
+            factor = lr_factor(step, cfg.steps, pcfg)
+            for group, base_lr in zip(optimizer.param_groups, base_lrs):
+                group["lr"] = base_lr * factor
             optimizer.step()
             step += 1
             bar.update(1)
@@ -398,6 +431,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
                         save_checkpoint(best_path, policy, val_loss=val, **resume_state())
             if rank == 0 and (step % cfg.save_every == 0 or step == cfg.steps):
                 save_checkpoint(last_path, policy, **resume_state())
+            if rank == 0 and cfg.keep_every and step % cfg.keep_every == 0:
+                save_checkpoint(out / f"step_{step:06d}.pt", policy, **resume_state())
     finally:
         bar.close()
         if log is not None:

@@ -1,0 +1,121 @@
+"""Training-step speed of the ``cpu`` recipe: norm, precision, memory format and compile side by side.
+
+    .venv/bin/python benchmarks/bench_train_step.py [--presets act fewt] [--batch 8] [--rounds 5]
+
+One full training step (forward, masked L1 + KL, backward, fused AdamW) of a randomly initialised
+policy at the ``cpu`` scale on random inputs, median over interleaved rounds (the machine is shared
+and noisy, so the variants take turns). Rows:
+
+- ``frozen BN (blind)``: what ``main`` trained before backbone_norm existed: timm's BatchNorm frozen
+  on random weights (residual branches fixed at 0). Kept as the speed baseline only.
+- ``batchnorm`` / ``groupnorm``: the trainable norms, fp32 and bf16 autocast.
+- ``+ channels_last``: the backbone and its input in NHWC.
+- ``+ compile``: ``torch.compile`` of the network (first call compiles; not timed).
+
+The loss rows (``--loss-steps N``) train each variant N steps on the same fixed batch and report
+the last loss, to show bf16 does not change what is learnt beyond noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+from _common import machine, table
+
+
+def _policy(preset: str, norm: str, batch: int, image_size):
+    from timm.layers import freeze_batch_norm_2d
+
+    from fewt_policy import FEWTPolicy, make_config
+
+    torch.manual_seed(0)
+    cfg = make_config(preset, "cpu", backbone_norm="batchnorm" if norm == "frozen" else norm,
+                      image_size=tuple(image_size))
+    policy = FEWTPolicy(cfg)
+    if norm == "frozen":  # the old, blind default, for timing only
+        policy.model.backbone = freeze_batch_norm_2d(policy.model.backbone)
+    g = torch.Generator().manual_seed(1)
+    data = {
+        "qpos": torch.randn(batch, cfg.state_dim, generator=g),
+        "images": torch.rand(batch, len(cfg.cameras), 3, *cfg.image_size, generator=g),
+        "actions": torch.randn(batch, cfg.chunk_size, cfg.action_dim, generator=g),
+        "is_pad": torch.zeros(batch, cfg.chunk_size, dtype=torch.bool),
+    }
+    return policy.train(), data
+
+
+def _variant(preset, norm, bf16, channels_last, compile_, batch, image_size):
+    policy, data = _policy(preset, norm, batch, image_size)
+    if channels_last:
+        policy.model.backbone.to(memory_format=torch.channels_last)
+    if compile_:
+        policy.model.compile(dynamic=False)
+    opt = policy.make_optimizer()
+
+    def step() -> float:
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            loss, _ = policy(data)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        return float(loss)
+
+    return step
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--presets", nargs="+", default=["act", "fewt"])
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--image-size", type=int, nargs=2, default=None, help="H W (default: the cpu scale's)")
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--steps-per-round", type=int, default=3)
+    ap.add_argument("--no-compile", action="store_true")
+    ap.add_argument("--loss-steps", type=int, default=0, help="also train each variant this many steps")
+    args = ap.parse_args()
+    from fewt_policy import make_config
+
+    image_size = tuple(args.image_size or make_config("act", "cpu").image_size)
+    variants = [
+        ("frozen BN (blind)", "frozen", False, False, False),
+        ("batchnorm fp32", "batchnorm", False, False, False),
+        ("batchnorm bf16", "batchnorm", True, False, False),
+        ("batchnorm bf16 + channels_last", "batchnorm", True, True, False),
+        ("groupnorm fp32", "groupnorm", False, False, False),
+        ("groupnorm bf16", "groupnorm", True, False, False),
+    ]
+    if not args.no_compile:
+        variants.append(("batchnorm bf16 + compile", "batchnorm", True, False, True))
+    print(f"# {machine()}; batch {args.batch}, {image_size[0]}x{image_size[1]}, cpu scale")
+    rows = []
+    for preset in args.presets:
+        steps = {name: _variant(preset, *v, args.batch, image_size) for name, *v in variants}
+        for fn in steps.values():  # warm-up (and compile)
+            fn()
+            fn()
+        times: dict[str, list[float]] = {name: [] for name in steps}
+        for _ in range(args.rounds):
+            for name, fn in steps.items():
+                t0 = time.perf_counter()
+                for _ in range(args.steps_per_round):
+                    fn()
+                times[name].append((time.perf_counter() - t0) / args.steps_per_round)
+        base = statistics.median(times["batchnorm fp32"])
+        for name in steps:
+            t = statistics.median(times[name])
+            row = [preset, name, f"{t:.3f}", f"{base / t:.2f}x", f"{args.batch / t:.1f}"]
+            if args.loss_steps:
+                fn = _variant(preset, *{n: v for n, *v in variants}[name], args.batch, image_size)
+                row.append(f"{[fn() for _ in range(args.loss_steps)][-1]:.4f}")
+            rows.append(row)
+    header = ["preset", "variant", "s/step", "vs batchnorm fp32", "samples/s"]
+    if args.loss_steps:
+        header.append(f"loss after {args.loss_steps} steps")
+    print(table(header, rows))
+
+
+if __name__ == "__main__":
+    main()
