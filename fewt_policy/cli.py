@@ -19,7 +19,19 @@ import logging
 import sys
 from collections.abc import Sequence
 
-__all__ = ["main", "parse_size"]
+__all__ = ["main", "parse_size", "UsageError"]
+
+
+class UsageError(ValueError):
+    """A command-line value that cannot work (exit code 2); raised before anything starts."""
+
+
+def _checked(build):
+    """Build a config, turning its validation error into a :class:`UsageError`."""
+    try:
+        return build()
+    except ValueError as err:
+        raise UsageError(str(err)) from err
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -69,13 +81,14 @@ def parse_override(text: str) -> tuple[str, object]:
 def _cmd_train(args: argparse.Namespace) -> int:
     from .train import TrainConfig, train
 
-    cfg = TrainConfig(
+    cfg = _checked(lambda: TrainConfig(
         data=args.data, preset=args.preset, scale=args.scale, steps=args.steps, out=args.out, seed=args.seed,
         batch_size=args.batch_size, val_every=args.val_every, save_every=args.save_every, keep_every=args.keep_every,
         log_every=args.log_every, num_workers=args.workers, bf16=args.bf16, channels_last=args.channels_last,
         compile=args.compile, device=args.device, resume=args.resume,
         overrides=dict(args.set or []),
-    )
+    ))
+    _checked(cfg.policy_config)  # an unknown or invalid --set fails here, before anything starts
     summary = train(cfg)
     logging.getLogger("fewt").info("done: %s", summary)
     return 0
@@ -84,9 +97,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _cmd_record(args: argparse.Namespace) -> int:
     from sim_tasks.recording import RecordConfig, record, write_video
 
-    cfg = RecordConfig(task=args.task, episodes=args.episodes, out=args.out, cameras=tuple(args.cameras),
-                       image_size=args.size, workers=args.workers,
-                       compression=None if args.compression == "none" else args.compression, seed=args.seed)
+    cfg = _checked(lambda: RecordConfig(
+        task=args.task, episodes=args.episodes, out=args.out, cameras=tuple(args.cameras), image_size=args.size,
+        workers=args.workers, compression=None if args.compression == "none" else args.compression, seed=args.seed))
     summary = record(cfg)
     print(summary.format())
     if args.video:
@@ -105,9 +118,10 @@ def _cmd_video(args: argparse.Namespace) -> int:
 def _cmd_eval(args: argparse.Namespace) -> int:
     from .evaluate import EvalConfig, evaluate, format_result
 
-    result = evaluate(EvalConfig(ckpt=args.ckpt, task=args.task, episodes=args.episodes, seed=args.seed,
-                                 workers=args.workers, video_dir=args.video, out=args.out,
-                                 temporal_ensemble_coeff=args.temporal_ensemble))
+    cfg = _checked(lambda: EvalConfig(ckpt=args.ckpt, task=args.task, episodes=args.episodes, seed=args.seed,
+                                      workers=args.workers, video_dir=args.video, out=args.out,
+                                      temporal_ensemble_coeff=args.temporal_ensemble))
+    result = evaluate(cfg)
     print(format_result(result))
     print(f"result: {result['path']}")
     return 0
@@ -132,7 +146,7 @@ def _cmd_gradcam(args: argparse.Namespace) -> int:
     policies = [load_policy(c) for c in args.ckpt]
     cfg = policies[0].config
     if args.camera not in cfg.cameras:
-        raise SystemExit(f"camera {args.camera!r} is not one of the policy's cameras {cfg.cameras}")
+        raise UsageError(f"--camera {args.camera!r} is not one of the policy's cameras {cfg.cameras}")
     sample = EpisodeDataset([args.episode], cfg)[(0, args.frame)]
     obs = {"qpos": sample["qpos"][None], "images": sample["images"][None]}
     if cfg.use_imu:
@@ -166,8 +180,9 @@ def _cmd_plots(args: argparse.Namespace) -> int:
 def _cmd_quickstart(args: argparse.Namespace) -> int:
     from .quickstart import QuickstartConfig, quickstart
 
-    res = quickstart(QuickstartConfig(task=args.task, budget_minutes=args.budget_minutes, out=args.out,
-                                      seed=args.seed, workers=args.workers))
+    cfg = _checked(lambda: QuickstartConfig(task=args.task, budget_minutes=args.budget_minutes, out=args.out,
+                                            seed=args.seed, workers=args.workers, presets=args.presets))
+    res = quickstart(cfg)
     print(f"report: {res['report']['markdown']} and {res['report']['html']}")
     return 0
 
@@ -198,7 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--val-every", type=int, default=500)
     p.add_argument("--save-every", type=int, default=500)
-    p.add_argument("--keep-every", type=int, default=None, help="also keep OUT/step_<n>.pt every N steps")
+    p.add_argument("--keep-every", type=int, default=None, help="also keep OUT/step_<n>.safetensors every N steps")
     p.add_argument("--log-every", type=int, default=10)
     p.add_argument("--workers", type=int, default=0, help="DataLoader workers")
     p.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None,
@@ -207,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="NHWC backbone (default: the scale's recipe)")
     p.add_argument("--compile", action="store_true", help="torch.compile the network")
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
-    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.safetensors (or a legacy last.pt)")
     p.add_argument("--set", type=parse_override, action="append", metavar="KEY=VALUE",
                    help="override a policy config field (JSON value), repeatable")
     p.set_defaults(func=_cmd_train)
@@ -273,15 +288,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs/quickstart")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--presets", nargs="+", default=None, help="policies to train (default: what the budget fits)")
     p.set_defaults(func=_cmd_quickstart)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``fewt`` console script."""
-    args = build_parser().parse_args(argv)
+    """Entry point of the ``fewt`` console script.
+
+    An expected error prints one line, ``fewt <command>: error: <message>``, and exits with 2 for a
+    usage error (a value that cannot work, found before anything starts) or 1 for a runtime error
+    (missing or damaged data or checkpoint, a failed run). ``-v`` adds the traceback.
+    """
+    parser = build_parser()
+    args = parser.parse_args(argv)
     init_logging(args.verbose)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except (ValueError, OSError, KeyError, RuntimeError) as err:
+        if args.verbose:
+            logging.getLogger("fewt").exception("traceback")
+        message = str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err)
+        print(f"fewt {args.command}: error: {message}", file=sys.stderr)
+        return 2 if isinstance(err, UsageError) else 1
 
 
 if __name__ == "__main__":

@@ -14,9 +14,12 @@ BACKBONE_NORMS = ("auto", "frozen_batchnorm", "batchnorm", "groupnorm")
 LR_SCHEDULES = ("constant", "cosine")
 
 
-@dataclass
+@dataclass(frozen=True)
 class FEWTConfig:
     """Every setting of the policy network, its loss, optimiser and inference.
+
+    Immutable (``PRESETS`` cannot be changed through a policy): derive variants with
+    :meth:`replace`.
 
     Defaults are ACT's (tonyzhaozh/act README command): hidden 512, 8 heads, 4 encoder layers,
     7 decoder layers, FFN 3200, dropout 0.1, post-norm, chunk 100, latent 32, KL weight 10, AdamW
@@ -78,7 +81,9 @@ class FEWTConfig:
         use_vae: Train as a CVAE; without it z is always 0 and there is no KL term.
         latent_dim: Size of the style variable z.
         kl_weight: Weight of the KL term.
-        n_action_steps: Actions executed from each chunk before the next query (no ensembling).
+        n_action_steps: Actions executed from each chunk before the next query; ``None`` (default)
+            derives it: ``chunk_size`` (ACT), or 1 with temporal ensembling. See
+            :attr:`action_steps`.
         temporal_ensemble_coeff: ``k`` of ACT's temporal ensembling weights ``exp(-k i)``, ``i = 0``
             the oldest prediction (ACT: 0.01); ``None`` disables it (then ``n_action_steps`` applies).
         lr: AdamW learning rate of everything but the backbone.
@@ -133,7 +138,7 @@ class FEWTConfig:
     kl_weight: float = 10.0
 
     # Inference.
-    n_action_steps: int = 100
+    n_action_steps: int | None = None
     temporal_ensemble_coeff: float | None = None
 
     # Optimisation.
@@ -150,13 +155,13 @@ class FEWTConfig:
     name: str = field(default="custom", compare=False)
 
     def __post_init__(self) -> None:
-        self.cameras = tuple(self.cameras)
-        self.image_size = tuple(self.image_size)
+        object.__setattr__(self, "cameras", tuple(self.cameras))
+        object.__setattr__(self, "image_size", tuple(self.image_size))
         if self.ts_dwt_layers is not None:
-            self.ts_dwt_layers = tuple(self.ts_dwt_layers)
+            object.__setattr__(self, "ts_dwt_layers", tuple(self.ts_dwt_layers))
         for name in ("state_dim", "action_dim", "imu_dim", "hidden_dim", "n_heads", "dim_feedforward",
                      "n_encoder_layers", "n_decoder_layers", "n_vae_encoder_layers", "chunk_size",
-                     "latent_dim", "n_action_steps", "batch_size", "backbone_attn_factor"):
+                     "latent_dim", "batch_size", "backbone_attn_factor"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
                 raise ValueError(f"FEWTConfig.{name} must be a positive int; got {value!r}")
@@ -212,11 +217,15 @@ class FEWTConfig:
             raise ValueError(
                 f"FEWTConfig.feedforward_activation must be 'relu' or 'gelu'; got {self.feedforward_activation!r}"
             )
-        if self.n_action_steps > self.chunk_size:
+        if self.n_action_steps is not None and (
+            not isinstance(self.n_action_steps, int) or isinstance(self.n_action_steps, bool)
+            or not 1 <= self.n_action_steps <= self.chunk_size
+        ):
             raise ValueError(
-                f"FEWTConfig.n_action_steps={self.n_action_steps} cannot exceed chunk_size={self.chunk_size}"
+                f"FEWTConfig.n_action_steps must be None or an int in [1, chunk_size={self.chunk_size}]; "
+                f"got {self.n_action_steps!r}"
             )
-        if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
+        if self.temporal_ensemble_coeff is not None and self.n_action_steps not in (None, 1):
             # Note: ensembling queries the policy every step, as ACT's --temporal_agg.
             raise ValueError(
                 f"temporal ensembling queries every step: set n_action_steps=1 "
@@ -245,6 +254,13 @@ class FEWTConfig:
         if not self.ts_dwt:
             return ()
         return self.ts_dwt_layers if self.ts_dwt_layers is not None else (self.n_encoder_layers - 1,)
+
+    @property
+    def action_steps(self) -> int:
+        """Actions executed per policy query: ``n_action_steps``, else 1 with ensembling, else ``chunk_size``."""
+        if self.n_action_steps is not None:
+            return self.n_action_steps
+        return 1 if self.temporal_ensemble_coeff is not None else self.chunk_size
 
     @property
     def resolved_backbone_norm(self) -> str:

@@ -60,6 +60,10 @@ class EvalConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
+        from sim_tasks.tasks import TASKS
+
+        if self.task not in TASKS:
+            raise ValueError(f"unknown task {self.task!r}; choose from {sorted(TASKS)}")
         if self.episodes <= 0:
             raise ValueError(f"episodes must be positive; got {self.episodes}")
         if self.workers < 1:
@@ -124,8 +128,7 @@ def _init_worker(ckpt: str, coeff: float | None, threads: int) -> None:
     torch.set_num_threads(threads)
     policy = load_policy(ckpt)
     if coeff is not None:
-        policy.config = policy.config.replace(temporal_ensemble_coeff=coeff, n_action_steps=1)
-        policy.reset()
+        policy.set_inference(coeff)
     _WORKER["policy"] = policy
 
 
@@ -140,7 +143,10 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
 
     from sim_tasks.tasks import make_task
 
+    from .train import load_policy
+
     task = make_task(cfg.task)
+    load_policy(cfg.ckpt)  # a missing, unsafe or damaged checkpoint fails here, before any worker starts
     t0 = time.perf_counter()
     seeds = [cfg.seed + i for i in range(cfg.episodes)]
     films = set(seeds[: cfg.videos]) if cfg.video_dir else set()

@@ -543,6 +543,13 @@ class FEWTPolicy(nn.Module):
 
     # -- inference ----------------------------------------------------------------------------
 
+    def set_inference(self, temporal_ensemble_coeff: float | None, n_action_steps: int | None = None) -> None:
+        """Switch between chunk queue and temporal ensembling (the policy's and the network's config agree)."""
+        self.config = self.config.replace(temporal_ensemble_coeff=temporal_ensemble_coeff,
+                                          n_action_steps=n_action_steps)
+        self.model.config = self.config
+        self.reset()
+
     def reset(self) -> None:
         """Clear the action queue and the ensembler; call at the start of every episode."""
         self._queue: deque[torch.Tensor] = deque()
@@ -563,7 +570,7 @@ class FEWTPolicy(nn.Module):
         if self._ensembler is not None:
             return self._ensembler.update(self.predict_action_chunk(obs))
         if not self._queue:
-            chunk = self.predict_action_chunk(obs)[:, : self.config.n_action_steps]  # (B, n, A)
+            chunk = self.predict_action_chunk(obs)[:, : self.config.action_steps]  # (B, n, A)
             self._queue.extend(chunk.unbind(1))
         return self._queue.popleft()
 

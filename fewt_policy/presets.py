@@ -75,7 +75,6 @@ SCALES: dict[str, Scale] = {
             grad_clip_norm=10.0,
             augment_shift=4,
             temporal_ensemble_coeff=0.01,
-            n_action_steps=1,
         ),
         steps=12_000,
         bf16=True,

@@ -3,15 +3,15 @@
 Stages, each resumable (a finished stage leaves ``stages/<name>.json`` and is skipped on a rerun;
 an interrupted one restarts cleanly from its own checkpoints):
 
-1. ``record``: scripted demonstrations of the task at 120x160 (top camera);
-2. ``train_act`` / ``train_fewt``: the ``act`` and ``fewt`` presets at the ``cpu`` scale, the same
-   number of steps and the same seed;
-3. ``eval_act`` / ``eval_fewt``: rollouts on the same seeds;
+1. ``record``: scripted demonstrations of the task at the ``cpu`` recipe's resolution;
+2. ``train_<preset>``: the ``cpu`` recipe (``fewt train --scale cpu``) sized to the budget;
+3. ``eval_<preset>``: rollouts on held-out seeds (10000, 10001, ...), the recipe's inference mode;
 4. ``report``: ``report.md`` and ``report.html`` with the success table, training curves, the
    alpha plot, a Grad-CAM panel, the FLOPs/params table and a rollout GIF of each policy.
 
-``--budget-minutes`` scales the dataset and the training steps; the default (30) finishes in about
-half an hour on a 2-core CPU.
+``--budget-minutes`` sizes every stage from the measured costs below. The default 30 minutes
+trains FEWT alone (about 7k steps); ACT joins when the budget fits both at the recipe's full
+length, and otherwise the report cites the ACT numbers of ``benchmarks/cpu_recipe.py``.
 """
 
 from __future__ import annotations
@@ -24,12 +24,19 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from .presets import SCALES, make_config
+
 logger = logging.getLogger(__name__)
 
 __all__ = ["QuickstartConfig", "QuickstartPlan", "plan", "quickstart"]
 
-PRESETS = ("act", "fewt")
-IMAGE_SIZE = (120, 160)
+SCALE = "cpu"
+EVAL_SEED = 10_000
+# Measured on the project's 2-core CPU (docs/results.md), seconds per unit.
+RECORD_S_PER_EPISODE = 3.5  # TransferCube at 120x160, 2 workers
+TRAIN_S_PER_STEP = 0.21  # the cpu recipe at batch 8, bf16
+EVAL_S_PER_ROLLOUT = 5.0  # temporal ensembling, 2 workers
+REPORT_S = 60.0
 
 
 @dataclass
@@ -42,6 +49,7 @@ class QuickstartConfig:
         out: Output directory.
         seed: Seed of recording, training and evaluation.
         workers: Worker processes for recording and evaluation.
+        presets: Policies to train (``None``: what the budget fits, FEWT first).
         progress: Show progress bars.
     """
 
@@ -50,11 +58,16 @@ class QuickstartConfig:
     out: str = "runs/quickstart"
     seed: int = 0
     workers: int = 2
+    presets: tuple[str, ...] | None = None
     progress: bool = True
 
     def __post_init__(self) -> None:
         if self.budget_minutes <= 0:
             raise ValueError(f"budget_minutes must be positive; got {self.budget_minutes}")
+        if self.presets is not None:
+            self.presets = tuple(self.presets)
+            for preset in self.presets:
+                make_config(preset, SCALE)  # raises on an unknown preset
 
 
 @dataclass
@@ -64,23 +77,30 @@ class QuickstartPlan:
     episodes: int
     steps: int
     eval_episodes: int
-    batch_size: int
+    presets: tuple[str, ...]
 
 
-def plan(budget_minutes: float) -> QuickstartPlan:
-    """Stage sizes for a budget, from measured costs on a 2-core CPU at 120x160.
+def plan(budget_minutes: float, presets: tuple[str, ...] | None = None) -> QuickstartPlan:
+    """Stage sizes for a budget, from the measured per-unit costs of this module.
 
-    Measured on a 2-core CPU: about 5 s per recorded episode with 2 workers, 0.3-0.4 s per
-    training step at batch 8 (``cpu`` scale), 4-5 s per evaluation rollout; the 30-minute budget
-    (12 episodes, 2 x 1050 steps, 2 x 10 rollouts) took 14.8 minutes (``docs/results.md``).
+    Up to 50 demonstrations (about a tenth of the budget) and 20 evaluation rollouts per policy
+    (50 with a large budget); the rest trains. ACT is trained beside FEWT only when both fit at the
+    recipe's full length: a shortened ACT beside a shortened FEWT would compare two unfinished
+    runs. 30 minutes: 50 episodes, FEWT alone for about 7k steps, 20 rollouts.
     """
-    b = budget_minutes
-    return QuickstartPlan(
-        episodes=int(min(50, max(2, round(0.4 * b)))),
-        steps=int(max(10, round(35 * b))),
-        eval_episodes=int(min(50, max(2, round(b / 3)))),
-        batch_size=8 if b >= 5 else 4,
-    )
+    total = 60.0 * budget_minutes
+    episodes = int(min(50, max(2, total * 0.1 / RECORD_S_PER_EPISODE)))
+    eval_episodes = int(min(50, max(2, total * 0.06 / EVAL_S_PER_ROLLOUT), 20 if budget_minutes < 90 else 50))
+    recipe_steps = SCALES[SCALE].steps
+
+    def steps_for(n: int) -> int:
+        left = total - episodes * RECORD_S_PER_EPISODE - n * eval_episodes * EVAL_S_PER_ROLLOUT - REPORT_S
+        return int(min(recipe_steps, max(10, left / (n * TRAIN_S_PER_STEP))))
+
+    if presets is None:
+        presets = ("fewt", "act") if steps_for(2) >= recipe_steps else ("fewt",)
+    return QuickstartPlan(episodes=episodes, steps=steps_for(len(presets)), eval_episodes=eval_episodes,
+                          presets=tuple(presets))
 
 
 def _done(out: Path, stage: str) -> dict | None:
@@ -115,36 +135,38 @@ def quickstart(cfg: QuickstartConfig) -> dict[str, Any]:
     from sim_tasks.recording import RecordConfig, record
 
     from .evaluate import EvalConfig, evaluate
+    from .report import write_report
     from .train import TrainConfig, train
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    p = plan(cfg.budget_minutes)
+    p = plan(cfg.budget_minutes, cfg.presets)
     data = out / "data"
-    total = 2 + 2 * len(PRESETS)
+    image_size = make_config(p.presets[0], SCALE).image_size  # the recipe owns its resolution
+    total = 2 + 2 * len(p.presets)
     results: dict[str, Any] = {"plan": asdict(p), "config": asdict(cfg)}
 
     def do_record() -> dict:
-        s = record(RecordConfig(task=cfg.task, episodes=p.episodes, out=str(data), image_size=IMAGE_SIZE,
+        s = record(RecordConfig(task=cfg.task, episodes=p.episodes, out=str(data), image_size=image_size,
                                 workers=cfg.workers, seed=cfg.seed, progress=cfg.progress))
         return {**asdict(s), "success_rate": s.success_rate}
 
     results["record"] = _stage(out, "record", do_record, 1, total)
     step = 2
-    for preset in PRESETS:
+    for preset in p.presets:
         def do_train(preset: str = preset) -> dict:
-            val_every = max(1, p.steps // 5)
-            return train(TrainConfig(data=str(data), preset=preset, scale="cpu", steps=p.steps,
-                                     out=str(out / preset), seed=cfg.seed, batch_size=p.batch_size,
-                                     val_every=val_every, save_every=val_every, resume=True,
+            every = max(1, p.steps // 5)
+            return train(TrainConfig(data=str(data), preset=preset, scale=SCALE, steps=p.steps, out=str(out / preset),
+                                     seed=cfg.seed, val_every=every, save_every=every, resume=True,
                                      progress=cfg.progress))
 
         results[f"train_{preset}"] = _stage(out, f"train_{preset}", do_train, step, total)
         step += 1
-    for preset in PRESETS:
+    for preset in p.presets:
         def do_eval(preset: str = preset) -> dict:
-            r = evaluate(EvalConfig(ckpt=str(out / preset / "best.pt"), task=cfg.task, episodes=p.eval_episodes,
-                                    seed=10_000 + cfg.seed, workers=cfg.workers, video_dir=str(out / "videos"),
+            # Note: the last weights, as the benchmark evaluates; validation loss does not rank closed-loop success.
+            r = evaluate(EvalConfig(ckpt=str(out / preset / "last.safetensors"), task=cfg.task,
+                                    episodes=p.eval_episodes, seed=EVAL_SEED + cfg.seed, workers=cfg.workers, video_dir=str(out / "videos"),
                                     videos=1, video_format="gif", out=str(out / f"eval_{preset}.json"),
                                     progress=cfg.progress))
             return {"path": r["path"], "success_rate": r["success_rate"], "videos": r["videos"]}
@@ -152,7 +174,6 @@ def quickstart(cfg: QuickstartConfig) -> dict[str, Any]:
         results[f"eval_{preset}"] = _stage(out, f"eval_{preset}", do_eval, step, total)
         step += 1
 
-    from .report import write_report
-
-    results["report"] = _stage(out, "report", lambda: write_report(out, cfg, p), total, total)
+    results["report"] = _stage(out, "report", lambda: write_report(out, cfg.task, p.presets, image_size), total,
+                               total)
     return results

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +17,7 @@ fewt record --task transfer_cube --episodes 50 --out data/transfer_cube --size 4
 # the Table III rows at full scale (paper settings; a GPU, ~10k steps = ACT's 2000 epochs)
 for p in act ema_act fe_ema_act ts_dwt_act ema_ts_dwt_act fewt; do
   fewt train --preset $p --data data/transfer_cube --steps 10000 --out runs/$p --bf16
-  fewt eval --ckpt runs/$p/best.pt --task transfer_cube --episodes 50 --workers 8
+  fewt eval --ckpt runs/$p/best.safetensors --task transfer_cube --episodes 50 --workers 8
 done
 # multi-GPU: torchrun --nproc_per_node 4 -m fewt_policy.cli train --preset fewt ...
 ```"""
@@ -26,74 +27,119 @@ def _rel(path: str | os.PathLike, out: Path) -> str:
     return os.path.relpath(path, out)
 
 
-def write_report(out: Path, cfg: Any, plan: Any) -> dict[str, Any]:
-    """Build the figures and tables of a finished quickstart and write the report."""
-    import markdown
+BENCHMARK_RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results" / "cpu_recipe"
 
-    from .analysis.flops_table import format_cost_table, policy_costs
+
+def _benchmark_rows(missing: list[str]) -> str:
+    """Final-checkpoint rows of ``benchmarks/cpu_recipe.py`` for presets the run did not train."""
+    lines = []
+    for preset in missing:
+        finals = sorted(BENCHMARK_RESULTS.glob(f"{preset}_seed*_step*.json"))
+        if not finals:
+            continue
+        r = json.loads(finals[-1].read_text())
+        lo, hi = r["success_ci95"]
+        lines.append(f"- `{preset}` (from `benchmarks/cpu_recipe.py`, 50 demonstrations, {r['step']} steps, seed "
+                     f"{r['seed']}): {r['successes']}/{r['episodes']} successes, {100 * r['success_rate']:.0f}% "
+                     f"(95% interval {100 * lo:.0f}-{100 * hi:.0f}%) on seeds {r['eval_seeds'][0]}-"
+                     f"{r['eval_seeds'][1]}.")
+    if not lines:
+        return ""
+    return ("The budget did not fit these presets at the recipe's full length; the benchmark measured them "
+            "with the same recipe:\n\n" + "\n".join(lines))
+
+
+def _cam_section(policies: dict[str, Any], episode: str, frame: int, fig: Path) -> tuple[str, Path]:
     from .analysis.gradcam import gradcam_maps, gradcam_panel
-    from .analysis.plots import alpha_history, plot_alpha, plot_training_curves
-    from .dataset import EpisodeDataset, list_episodes
-    from .evaluate import format_result
-    from .quickstart import IMAGE_SIZE, PRESETS
-    from .train import load_policy
+    from .dataset import EpisodeDataset
 
-    out = Path(out)
-    fig = out / "figures"
-    results = {p: json.loads((out / f"eval_{p}.json").read_text()) for p in PRESETS}
-    record = json.loads((out / "stages" / "record.json").read_text())
-
-    curves = plot_training_curves({p: out / p for p in PRESETS}, fig / "training_curves.png")
-    alpha = plot_alpha({"fewt": alpha_history(out / "fewt")}, fig / "alpha.png")
-    policies = {p: load_policy(out / p / "best.pt") for p in PRESETS}
-    episode = list_episodes(out / "data")[0]
-    frame = 100
-    sample = EpisodeDataset([episode], policies["fewt"].config)[(0, frame)]
+    sample = EpisodeDataset([episode], next(iter(policies.values())).config)[(0, frame)]
     obs = {"qpos": sample["qpos"][None], "images": sample["images"][None]}
-    blank = [p for p in PRESETS if gradcam_maps(policies[p], obs).max() <= 0]
+    blank = [p for p, pol in policies.items() if gradcam_maps(pol, obs).max() <= 0]
     method = "layercam" if blank else "gradcam"
-    cam_note = (f"Grad-CAM gave no positive evidence for {', '.join(blank)} on this frame (an all-zero map: no "
-                "channel's mean gradient raises the target), so the panel shows LayerCAM (pytorch-grad-cam), "
-                "which weighs each activation by its own positive gradient." if blank else
-                "Grad-CAM (pytorch-grad-cam) of the L2 norm of the first predicted action, at the backbone's layer4.")
+    note = (f"Grad-CAM gave no positive evidence for {', '.join(blank)} on this frame (an all-zero map), so the "
+            "panel shows LayerCAM (pytorch-grad-cam), which weighs each activation by its own positive gradient."
+            if blank else
+            "Grad-CAM (pytorch-grad-cam) of the L2 norm of the first predicted action, at the backbone's layer4.")
     label = "LayerCAM" if blank else "Grad-CAM"
-    cam = gradcam_panel([(p.upper(), policies[p]) for p in PRESETS], obs, fig / "gradcam.png", method=method,
+    cam = gradcam_panel([(p.upper(), pol) for p, pol in policies.items()], obs, fig / "gradcam.png", method=method,
                         title=f"{label} of the first predicted action, {Path(episode).name} frame {frame}, top camera")
-    cpu_costs = format_cost_table(policy_costs(list(PRESETS), IMAGE_SIZE, "cpu"), IMAGE_SIZE)
-    full_costs = format_cost_table(policy_costs(list(PRESETS), (480, 640), "full"), (480, 640))
+    return note, cam
 
-    rows = []
-    for p in PRESETS:
-        block = format_result(results[p], p).splitlines()
-        rows.append(block[2])
-    table = "\n".join(format_result(results[PRESETS[0]], PRESETS[0]).splitlines()[:2] + rows)
-    n_eval = results[PRESETS[0]]["episodes"]
+
+def _success_section(results: dict[str, dict]) -> tuple[str, str]:
+    from .evaluate import format_result
+
+    presets = list(results)
+    head = format_result(results[presets[0]], presets[0]).splitlines()[:2]
+    table = "\n".join(head + [format_result(results[p], p).splitlines()[2] for p in presets])
     ci_lines = "\n".join(
-        f"- `{p}`: {100 * r['success_rate']:.0f}% success, 95% Wilson interval "
+        f"- `{p}`: {round(r['success_rate'] * r['episodes'])}/{r['episodes']} successes, "
+        f"{100 * r['success_rate']:.0f}%, 95% Wilson interval "
         f"{100 * r['success_ci95'][0]:.0f}-{100 * r['success_ci95'][1]:.0f}%" for p, r in results.items()
     )
-    gifs = "\n".join(f"![{p} rollout]({_rel(v, out)})" for p in PRESETS for v in results[p]["videos"]
-                     if v.endswith(".gif"))
-    # What the runs did (a resumed run may predate a new plan).
-    steps = json.loads((out / "stages" / f"train_{PRESETS[0]}.json").read_text())["step"]
-    md = f"""# FEWT quickstart report: {cfg.task}
+    return table, ci_lines
 
-ACT and FEWT trained from the same scripted demonstrations with the same seed and number of steps,
-and evaluated on the same {n_eval} seeds.
+
+def _html(md: str) -> str:
+    import markdown
+
+    body = markdown.markdown(md, extensions=["tables", "fenced_code"])
+    return ("<!doctype html><html><head><meta charset='utf-8'><title>FEWT quickstart report</title>"
+            "<style>body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
+            "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:3px 8px}"
+            "img{max-width:100%}</style></head><body>" + body + "</body></html>")
+
+
+def write_report(out: Path, task: str, presets: Sequence[str], image_size: tuple[int, int]) -> dict[str, Any]:
+    """Build the figures and tables of a finished quickstart in ``out`` and write the report."""
+    from .analysis.flops_table import format_cost_table, policy_costs
+    from .analysis.plots import alpha_history, plot_alpha, plot_training_curves
+    from .dataset import list_episodes
+    from .train import load_policy
+
+    out, presets = Path(out), list(presets)
+    fig = out / "figures"
+    results = {p: json.loads((out / f"eval_{p}.json").read_text()) for p in presets}
+    record = json.loads((out / "stages" / "record.json").read_text())
+    steps = {p: json.loads((out / "stages" / f"train_{p}.json").read_text())["step"] for p in presets}
+    policies = {p: load_policy(out / p / "last.safetensors") for p in presets}
+    train_cfg = policies[presets[0]].config
+
+    curves = plot_training_curves({p: out / p for p in presets}, fig / "training_curves.png")
+    figures = [curves]
+    alpha_md = "(FE-EMA is not in the trained presets.)"
+    alphas = {p: h for p in presets if (h := alpha_history(out / p))}
+    if alphas:
+        figures.append(plot_alpha(alphas, fig / "alpha.png"))
+        alpha_md = f"![alpha]({_rel(figures[-1], out)})"
+    cam_note, cam = _cam_section(policies, list_episodes(out / "data")[0], 100, fig)
+    figures.append(cam)
+    cost_presets = sorted(set(presets) | {"act", "fewt"})
+    cpu_costs = format_cost_table(policy_costs(cost_presets, image_size, "cpu"), image_size)
+    full_costs = format_cost_table(policy_costs(cost_presets, (480, 640), "full"), (480, 640))
+    table, ci_lines = _success_section(results)
+    benchmark = _benchmark_rows([p for p in ("act", "fewt") if p not in presets])
+    gifs = "\n".join(f"![{p} rollout]({_rel(v, out)})" for p in presets for v in results[p]["videos"]
+                     if v.endswith(".gif"))
+    n_eval = results[presets[0]]["episodes"]
+    inference = (f"temporal ensembling (k = {train_cfg.temporal_ensemble_coeff})"
+                 if train_cfg.temporal_ensemble_coeff is not None else f"chunks of {train_cfg.action_steps}")
+    trained = ", ".join(f"`{p}` {steps[p]} steps" for p in presets)
+    md = f"""# FEWT quickstart report: {task}
 
 ## What this run can and cannot show
 
-- Data: {record['episodes']} scripted episodes of {record['episode_len']} steps at {IMAGE_SIZE[0]}x{IMAGE_SIZE[1]}
+- Data: {record['episodes']} scripted episodes of {record['episode_len']} steps at {image_size[0]}x{image_size[1]}
   (top camera); scripted success while recording {100 * record['success_rate']:.0f}%.
-- Training: {steps} steps at batch {plan.batch_size} per policy, `cpu` scale (width 128, 2+2 encoder layers,
-  random-init ResNet18). The paper trains ~10k steps at 480x640 with 50 demonstrations.
-- Evaluation: {n_eval} rollouts per policy. With so few rollouts a success rate is only known to
-  within the interval below; differences smaller than the intervals' width are noise.
+- Training: the `cpu` recipe from random initialisation ({trained}, batch {train_cfg.batch_size},
+  {train_cfg.lr_schedule} learning rate {train_cfg.lr:g}, random shift of {train_cfg.augment_shift} px, bf16),
+  the last weights evaluated. The paper trains ~10k steps at 480x640 from ImageNet weights.
+- Evaluation: {n_eval} rollouts per policy on held-out seeds, {inference}. A success rate from so few
+  rollouts is known only to within its interval:
 {ci_lines}
 
-At this scale the policies are far from converged: the run shows that the whole pipeline works
-end to end (recording, training, evaluation, analysis), not which policy is better. The full-scale
-commands are at the end.
+{benchmark}
 
 ## Success rates (Table III layout: % of rollouts reaching each stage)
 
@@ -105,7 +151,7 @@ commands are at the end.
 
 ## FE-EMA alpha during training (Fig. 6)
 
-![alpha]({_rel(alpha, out)})
+{alpha_md}
 
 ## Grad-CAM (Fig. 3)
 
@@ -131,12 +177,13 @@ Full scale:
 
 {FULL_SCALE}
 """
-    (out / "report.md").write_text(md)
-    body = markdown.markdown(md, extensions=["tables", "fenced_code"])
-    html = ("<!doctype html><html><head><meta charset='utf-8'><title>FEWT quickstart report</title>"
-            "<style>body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
-            "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:3px 8px}"
-            "img{max-width:100%}</style></head><body>" + body + "</body></html>")
-    (out / "report.html").write_text(html)
+    _atomic_write(out / "report.md", md)
+    _atomic_write(out / "report.html", _html(md))
     return {"markdown": str(out / "report.md"), "html": str(out / "report.html"),
-            "figures": [str(curves), str(alpha), str(cam)], "gifs": [v for r in results.values() for v in r["videos"]]}
+            "figures": [str(f) for f in figures], "gifs": [v for r in results.values() for v in r["videos"]]}
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)

@@ -28,6 +28,7 @@ from torch.utils.data import DataLoader
 
 from freqattn import FEEMA
 
+from .checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint, save_checkpoint
 from .configuration_fewt import FEWTConfig
 from .dataset import ChunkSampler, EpisodeDataset, compute_norm_stats, list_episodes, split_episodes
 from .modeling_fewt import FEWTPolicy
@@ -37,13 +38,6 @@ logger = logging.getLogger(__name__)
 
 __all__ = ["TrainConfig", "train", "lr_factor", "save_checkpoint", "load_checkpoint", "load_policy", "alpha_values",
            "CheckpointError", "CHECKPOINT_FORMAT"]
-
-CHECKPOINT_FORMAT = 1
-
-
-class CheckpointError(ValueError):
-    """A checkpoint cannot be used: corrupt, another format version, or an incompatible config."""
-
 
 @dataclass
 class TrainConfig:
@@ -58,10 +52,10 @@ class TrainConfig:
         seed: Seed of initialisation, sampling, dropout and the CVAE noise.
         batch_size: Per-process batch size (``None``: the policy config's).
         val_fraction: Fraction of episodes held out for validation (by episode).
-        val_every: Validate (and save ``best.pt`` if better) every this many steps.
+        val_every: Validate (and save ``best.safetensors`` if better) every this many steps.
         val_batches: Validation batches per validation (fixed samples).
-        save_every: Write ``last.pt`` every this many steps (and at the end).
-        keep_every: Also keep ``step_<n>.pt`` every this many steps (``None``: off), e.g. to
+        save_every: Write ``last.safetensors`` every this many steps (and at the end).
+        keep_every: Also keep ``step_<n>.safetensors`` every this many steps (``None``: off), e.g. to
             evaluate success along training.
         log_every: Log scalars every this many steps.
         num_workers: DataLoader workers.
@@ -69,7 +63,7 @@ class TrainConfig:
         channels_last: Backbone weights and activations in NHWC (``None``: the scale's).
         compile: ``torch.compile`` the network.
         device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
-        resume: Continue from ``out/last.pt``.
+        resume: Continue from ``out/last.safetensors`` (or a legacy ``last.pt``).
         overrides: Policy config field overrides (e.g. ``{"chunk_size": 50}``).
         progress: Show a tqdm progress bar.
         tensorboard: Write TensorBoard scalars.
@@ -129,12 +123,6 @@ class TrainConfig:
 # checkpoints
 
 
-def _version() -> str:
-    from freqattn import __version__
-
-    return __version__
-
-
 def _rng_state() -> dict[str, Any]:
     state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
     if torch.cuda.is_available():
@@ -150,41 +138,18 @@ def _set_rng_state(state: Mapping[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-def _atomic_save(obj: Any, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+INFERENCE_FIELDS = ("n_action_steps", "temporal_ensemble_coeff")
 
 
-def save_checkpoint(path: str | os.PathLike, policy: FEWTPolicy, **extra: Any) -> None:
-    """Write a checkpoint atomically: model, config, normalisation stats, version, and ``extra``."""
-    obj = {
-        "format": CHECKPOINT_FORMAT,
-        "version": _version(),
-        "config": policy.config.to_dict(),
-        "model": policy.state_dict(),
-        **extra,
-    }
-    _atomic_save(obj, Path(path))
-
-
-def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
-    """Read a checkpoint and check its format; raises CheckpointError with the reason."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
+def same_training_config(saved: Mapping[str, Any], config: FEWTConfig) -> bool:
+    """Whether a checkpoint's config trains exactly as ``config`` (fields added since it was written take
+    their defaults; inference-only fields do not matter)."""
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:  # noqa: BLE001 - any unpickling failure means a corrupt file
-        raise CheckpointError(f"checkpoint {str(path)!r} cannot be read (truncated or corrupt?): {err}") from err
-    if not isinstance(ckpt, dict) or "config" not in ckpt or "model" not in ckpt:
-        raise CheckpointError(f"{str(path)!r} is not a fewt_policy checkpoint")
-    if ckpt.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(
-            f"{str(path)!r} has checkpoint format {ckpt.get('format')!r} (package {ckpt.get('version')!r}); "
-            f"this version ({_version()}) reads format {CHECKPOINT_FORMAT}"
-        )
-    return ckpt
+        old = FEWTConfig.from_dict(dict(saved))
+    except (TypeError, ValueError):
+        return False
+    strip = dict.fromkeys(INFERENCE_FIELDS)
+    return old.replace(**strip) == config.replace(**strip)
 
 
 def load_policy(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> FEWTPolicy:
@@ -333,35 +298,36 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     if distributed and not dist.is_initialized():
         dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
     out = Path(cfg.out)
-    if rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
-
     pcfg = cfg.policy_config()
     batch_size = cfg.batch_size or pcfg.batch_size
     files = list_episodes(cfg.data)
     train_files, val_files = split_episodes(files, cfg.val_fraction, cfg.seed)
     train_set = EpisodeDataset(train_files, pcfg)
     val_set = EpisodeDataset(val_files, pcfg) if val_files else None
+    if rank == 0:  # only once the data is known to be usable
+        out.mkdir(parents=True, exist_ok=True)
 
-    last_path, best_path = out / "last.pt", out / "best.pt"
+    last_path, best_path = out / "last.safetensors", out / "best.safetensors"
     ckpt = None
-    if cfg.resume and last_path.exists():
-        ckpt = load_checkpoint(last_path)
-        if ckpt["config"] != pcfg.to_dict():
-            raise CheckpointError(f"{last_path}: was trained with another policy config; use a new --out")
+    resume_path = last_path if last_path.exists() else out / "last.pt"  # format 1 wrote last.pt
+    if cfg.resume and resume_path.exists():
+        ckpt = load_checkpoint(resume_path)
+        if not same_training_config(ckpt["config"], pcfg):
+            raise CheckpointError(f"{resume_path}: was trained with another policy config; use a new --out")
 
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     random.seed(cfg.seed)
     policy = FEWTPolicy(pcfg, stats=compute_norm_stats(train_files, pcfg.use_imu)).to(device)
     optimizer = policy.make_optimizer()
-    start_step, best_val = 0, math.inf
+    start_step, best_val, seconds_before = 0, math.inf, 0.0
     if ckpt is not None:
         policy.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
         start_step, best_val = ckpt["step"], ckpt.get("best_val", math.inf)
+        seconds_before = ckpt.get("train_seconds", 0.0)
         _set_rng_state(ckpt["rng"])
-        logger.info("resumed %s at step %d", last_path, start_step)
+        logger.info("resumed %s at step %d", resume_path, start_step)
     if rank == 0:
         (out / "config.json").write_text(json.dumps({"train": dataclasses.asdict(cfg), "policy": pcfg.to_dict()},
                                                     indent=2, default=str))
@@ -393,7 +359,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
 
     def resume_state() -> dict[str, Any]:  # what every checkpoint carries so that a run can go on from it
         return dict(step=step, optimizer=optimizer.state_dict(), rng=_rng_state(), best_val=best_val,
-                    train_config=dataclasses.asdict(cfg))
+                    train_config=dataclasses.asdict(cfg), train_seconds=seconds_before + time.perf_counter() - t0)
 
     policy.train()
     step = start_step
@@ -432,7 +398,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
             if rank == 0 and (step % cfg.save_every == 0 or step == cfg.steps):
                 save_checkpoint(last_path, policy, **resume_state())
             if rank == 0 and cfg.keep_every and step % cfg.keep_every == 0:
-                save_checkpoint(out / f"step_{step:06d}.pt", policy, **resume_state())
+                save_checkpoint(out / f"step_{step:06d}.safetensors", policy, **resume_state())
     finally:
         bar.close()
         if log is not None:
@@ -445,4 +411,5 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     if distributed:
         dist.barrier()
     return {"step": step, "best_val": best_val, "last": str(last_path), "best": str(best_path),
+            "train_seconds": seconds_before + time.perf_counter() - t0,
             "train_episodes": len(train_files), "val_episodes": len(val_files)}

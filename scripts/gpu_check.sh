@@ -24,7 +24,7 @@ for p in act fe_ema_act ts_dwt_act fewt; do
   $BIN/fewt train --preset $p --data "$OUT/data" --steps 300 --out "$OUT/$p" --bf16 --device cuda \
       --val-every 150 --save-every 300 --log-every 50 > "$OUT/train_$p.log" 2>&1
   log "train $p: 300 steps in $(( $(date +%s) - s )) s; $(tail -1 "$OUT/$p/metrics.csv")"
-  $BIN/fewt eval --ckpt "$OUT/$p/best.pt" --task transfer_cube --episodes 4 --workers 4 | head -3 | tee -a "$RES"
+  $BIN/fewt eval --ckpt "$OUT/$p/best.safetensors" --task transfer_cube --episodes 4 --workers 4 | head -3 | tee -a "$RES"
 done
 
 # 3. GPU step and inference timings per preset (batch 8, 480x640, bf16 autocast)

@@ -9,6 +9,7 @@ control) and ``sim_tasks/<Task>EE-v0`` (end-effector control) without importing 
 
 from __future__ import annotations
 
+from .egl_guard import guard_triton
 from .episode_io import DatasetError, EpisodeInfo, list_episodes, read_episode, read_episode_info, write_episode
 
 __version__ = "0.1.0"
@@ -53,3 +54,4 @@ def _register() -> None:
 
 
 _register()
+guard_triton()  # before anything renders: see sim_tasks.egl_guard

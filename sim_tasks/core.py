@@ -13,9 +13,6 @@ from __future__ import annotations
 
 import atexit
 import contextlib
-import functools
-import importlib
-import importlib.util
 import logging
 import weakref
 from abc import ABC, abstractmethod
@@ -40,6 +37,7 @@ from .constants import (
     normalize_gripper_velocity,
     unnormalize_gripper_position,
 )
+from .egl_guard import guard_triton
 from .geometry import quat_conj, quat_mul, quat_rotate
 
 logger = logging.getLogger(__name__)
@@ -239,18 +237,6 @@ def _close_renderers() -> None:
             env.close()
 
 
-@functools.cache
-def _preload_triton() -> None:
-    """Import triton (if installed) before the first EGL context exists.
-
-    Note: with a CUDA build of torch, importing triton after MuJoCo has created an EGL context
-    (e.g. ``import timm`` after recording, which pulls in torch._dynamo) segfaults in
-    ``triton._C.libtriton``; importing it first is harmless.
-    """
-    if importlib.util.find_spec("triton") is not None:
-        importlib.import_module("triton")
-
-
 def _joint_qpos_size(jtype: int) -> int:
     return {mujoco.mjtJoint.mjJNT_FREE: 7, mujoco.mjtJoint.mjJNT_BALL: 4}.get(jtype, 1)
 
@@ -371,7 +357,7 @@ class BimanualEnv(gym.Env):
 
     def _renderer_for(self) -> mujoco.Renderer:
         if self._renderer is None:
-            _preload_triton()
+            guard_triton()
             h, w = self.image_size
             self._renderer = mujoco.Renderer(self.model, height=h, width=w)
             _LIVE_ENVS.add(self)

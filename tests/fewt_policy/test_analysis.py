@@ -43,7 +43,7 @@ def runs(tmp_path_factory):
         train(TrainConfig(data=str(data), preset=preset, steps=6, out=str(root / preset), log_every=2, val_every=3,
                           save_every=6, progress=False, tensorboard=False, batch_size=2,
                           overrides=dict(TINY, lr=1e-3, lr_backbone=1e-3)))
-    act, fewt = load_policy(root / "act" / "last.pt"), load_policy(root / "fewt" / "last.pt")
+    act, fewt = load_policy(root / "act" / "last.safetensors"), load_policy(root / "fewt" / "last.safetensors")
     sample = EpisodeDataset(list_episodes(data), fewt.config)[(0, 5)]
     obs = {"qpos": sample["qpos"][None], "images": sample["images"][None]}
     return root, act, fewt, obs

@@ -1,6 +1,7 @@
 """Dataset reading (ours and ACT/act++ variants), sampling, training, checkpoints, resume, DDP."""
 
 import csv
+import json
 import os
 import subprocess
 import sys
@@ -174,7 +175,7 @@ def test_tiny_policy_overfits_one_episode(tmp_path):
         l1 = [float(r["train/l1"]) for r in csv.DictReader(f)]
     assert l1[0] > 0.5 and l1[-1] < 0.1, l1
     assert losses[-1][0] == 200
-    policy = load_policy(tmp_path / "run" / "last.pt")
+    policy = load_policy(tmp_path / "run" / "last.safetensors")
     ds = EpisodeDataset(list_episodes(data), policy.config)
     errs = []
     for t in range(16):
@@ -189,11 +190,11 @@ def test_resume_continues_exactly(tiny_data, tmp_path):
     full = tmp_path / "full"
     train(_train_cfg(tiny_data, full))
     part = tmp_path / "part"
-    train(_train_cfg(tiny_data, part, steps=3))  # "killed" after step 3 (last.pt written at 3)
+    train(_train_cfg(tiny_data, part, steps=3))  # "killed" after step 3 (last checkpoint written at 3)
     train(_train_cfg(tiny_data, part, steps=6, resume=True))
     assert _losses(part) == _losses(full)
     assert [s for s, _ in _losses(part)] == [1, 2, 3, 4, 5, 6]
-    a, b = load_checkpoint(full / "last.pt"), load_checkpoint(part / "last.pt")
+    a, b = load_checkpoint(full / "last.safetensors"), load_checkpoint(part / "last.safetensors")
     for k in a["model"]:
         torch.testing.assert_close(a["model"][k], b["model"][k])
 
@@ -202,40 +203,84 @@ def test_seeded_runs_repeat_and_checkpoint_round_trip(tiny_data, tmp_path):
     train(_train_cfg(tiny_data, tmp_path / "a", steps=3))
     train(_train_cfg(tiny_data, tmp_path / "b", steps=3))
     assert _losses(tmp_path / "a") == _losses(tmp_path / "b")
-    for name in ("last.pt", "best.pt"):
+    for name in ("last.safetensors", "best.safetensors"):
         ckpt = load_checkpoint(tmp_path / "a" / name)
         assert {"model", "optimizer", "rng", "step", "config", "version", "format"} <= set(ckpt)
-    policy = load_policy(tmp_path / "a" / "best.pt")
+    policy = load_policy(tmp_path / "a" / "best.safetensors")
     assert policy.actions_std.ne(1).any()  # normalisation stats travel inside
     obs = {"qpos": torch.zeros(1, 14), "images": torch.rand(1, 1, 3, 64, 64)}
-    again = load_policy(tmp_path / "a" / "best.pt")
+    again = load_policy(tmp_path / "a" / "best.safetensors")
     torch.testing.assert_close(policy.predict_action_chunk(obs), again.predict_action_chunk(obs))
+
+
+def _rewrite(src, dst, **meta):
+    """Copy a checkpoint with some metadata entries replaced (JSON-encoded when not a string)."""
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    with safe_open(str(src), framework="pt") as f:
+        tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
+        metadata = dict(f.metadata())
+    metadata.update({k: v if isinstance(v, str) else json.dumps(v) for k, v in meta.items()})
+    save_file(tensors, str(dst), metadata=metadata)
+    return dst
 
 
 def test_bad_checkpoints_raise(tiny_data, tmp_path):
     train(_train_cfg(tiny_data, tmp_path / "r", steps=3))
-    last = tmp_path / "r" / "last.pt"
-    broken = tmp_path / "broken.pt"
+    last = tmp_path / "r" / "last.safetensors"
+    broken = tmp_path / "broken.safetensors"
     broken.write_bytes(last.read_bytes()[:1000])
     with pytest.raises(CheckpointError, match="cannot be read"):
         load_policy(broken)
-    ckpt = load_checkpoint(last)
-    ckpt["format"] = 99
-    torch.save(ckpt, tmp_path / "future.pt")
-    with pytest.raises(CheckpointError, match="format 99"):
-        load_policy(tmp_path / "future.pt")
-    ckpt["format"] = 1
-    ckpt["config"]["hidden_dim"] = 48
-    torch.save(ckpt, tmp_path / "mismatch.pt")
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_policy(tmp_path / "nothing.safetensors")
+    with pytest.raises(CheckpointError, match="format '99'"):
+        load_policy(_rewrite(last, tmp_path / "future.safetensors", format="99"))
+    config = load_checkpoint(last)["config"]
     with pytest.raises(CheckpointError, match="weights do not match"):
-        load_policy(tmp_path / "mismatch.pt")
-    ckpt["config"]["warp_drive"] = True
-    torch.save(ckpt, tmp_path / "unknown.pt")
+        load_policy(_rewrite(last, tmp_path / "mismatch.safetensors", config={**config, "hidden_dim": 48}))
     with pytest.raises(CheckpointError, match="warp_drive"):
-        load_policy(tmp_path / "unknown.pt")
+        load_policy(_rewrite(last, tmp_path / "unknown.safetensors", config={**config, "warp_drive": True}))
     with pytest.raises(CheckpointError, match="another policy config"):
         other = dict(TINY, chunk_size=6, n_action_steps=6)
         train(_train_cfg(tiny_data, tmp_path / "r", steps=4, resume=True, overrides=other))
+
+
+class _RunsCommand:
+    """A pickle payload that, if ever unpickled, creates a marker file."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_code_executing_pickle_is_refused_and_never_run(tmp_path):
+    marker = tmp_path / "pwned"
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": 1, "config": {}, "model": _RunsCommand(marker)}, evil)
+    with pytest.raises(CheckpointError, match="arbitrary Python objects.*nothing in it was executed"):
+        load_checkpoint(evil)
+    with pytest.raises(CheckpointError, match="arbitrary Python objects"):
+        load_policy(evil)
+    assert not marker.exists()
+
+
+def test_legacy_pickle_checkpoints_still_load_safely(tiny_data, tmp_path):
+    import random
+
+    train(_train_cfg(tiny_data, tmp_path / "r", steps=3))
+    new = load_checkpoint(tmp_path / "r" / "last.safetensors")
+    rng = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    legacy = {**new, "format": 1, "rng": rng}
+    torch.save(legacy, tmp_path / "r" / "last.pt")
+    (tmp_path / "r" / "last.safetensors").unlink()
+    old = load_checkpoint(tmp_path / "r" / "last.pt")
+    assert old["step"] == 3 and np.array_equal(old["rng"]["numpy"][1], rng["numpy"][1])
+    train(_train_cfg(tiny_data, tmp_path / "r", steps=4, resume=True))  # resumes from the legacy file
+    assert load_checkpoint(tmp_path / "r" / "last.safetensors")["step"] == 4
 
 
 def test_fe_ema_alpha_is_logged(tiny_data, tmp_path):
@@ -249,8 +294,8 @@ def test_save_checkpoint_is_atomic(tmp_path):
     from fewt_policy import FEWTPolicy
 
     p = FEWTPolicy(tiny_config())
-    save_checkpoint(tmp_path / "c.pt", p, step=0)
-    assert sorted(x.name for x in tmp_path.iterdir()) == ["c.pt"]  # no temporary file left behind
+    save_checkpoint(tmp_path / "c.safetensors", p, step=0)
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["c.safetensors"]  # no temporary file left behind
 
 
 @pytest.mark.slow
@@ -266,7 +311,7 @@ def test_ddp_on_cpu_with_gloo(tiny_data, tmp_path):
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     assert [s for s, _ in _losses(out)] == [1, 2, 3]
-    assert load_checkpoint(out / "last.pt")["step"] == 3
+    assert load_checkpoint(out / "last.safetensors")["step"] == 3
 
 
 @pytest.mark.slow
@@ -277,8 +322,8 @@ def test_eval_rollouts_write_a_table_iii_result(tmp_path):
     from fewt_policy.evaluate import EvalConfig, evaluate, format_result, wilson_interval
 
     policy = FEWTPolicy(tiny_config(image_size=(48, 64), chunk_size=50, n_action_steps=50))
-    save_checkpoint(tmp_path / "p.pt", policy, step=0)
-    result = evaluate(EvalConfig(ckpt=str(tmp_path / "p.pt"), task="transfer_cube", episodes=2, seed=7,
+    save_checkpoint(tmp_path / "p.safetensors", policy, step=0)
+    result = evaluate(EvalConfig(ckpt=str(tmp_path / "p.safetensors"), task="transfer_cube", episodes=2, seed=7,
                                  progress=False, video_dir=str(tmp_path / "vid")))
     assert result["seeds"] == [7, 8] and result["episodes"] == 2
     assert list(result["stage_success_rates"]) == ["touched", "lifted", "transfer attempted", "transferred"]
@@ -303,4 +348,4 @@ def test_torch_compile_training_matches_eager_and_checkpoints_load(tiny_data, tm
     train(_train_cfg(tiny_data, tmp_path / "compiled", steps=2, compile=True, overrides=exact))
     eager, compiled = _losses(tmp_path / "eager"), _losses(tmp_path / "compiled")
     np.testing.assert_allclose([v for _, v in compiled], [v for _, v in eager], rtol=1e-4)
-    assert isinstance(load_policy(tmp_path / "compiled" / "last.pt"), torch.nn.Module)
+    assert isinstance(load_policy(tmp_path / "compiled" / "last.safetensors"), torch.nn.Module)

@@ -43,11 +43,20 @@ def test_every_preset_runs_train_and_inference(preset):
     assert policy.select_action(obs).shape == (1, cfg.action_dim)
 
 
+def n_backbone_norm(policy):
+    norms = (torch.nn.GroupNorm, torch.nn.BatchNorm2d)
+    return sum(p.numel() for m in policy.model.backbone.modules() if isinstance(m, norms) for p in m.parameters())
+
+
 def test_parameter_parity_with_lerobot_and_act():
+    # ACT and LeRobot freeze the backbone's BatchNorm; trained from scratch, its norms learn a scale and a
+    # shift per channel: 2 x (64 + 4 x 64 + 5 x 128 + 5 x 256 + 5 x 512) = 9,600 for ResNet18.
+    act = make_policy("act")
+    assert n_backbone_norm(act) == 9_600
     # LeRobot's ACTPolicy (1 decoder layer, 1 camera, 14-D state/action) has 51,613,582 parameters.
-    assert n_trainable(make_policy("act")) == pytest.approx(51_613_582, rel=0.005)
+    assert n_trainable(act) - 9_600 == pytest.approx(51_613_582, rel=0.005)
     # ACT as published builds 7 decoder layers: 83.9 M.
-    assert n_trainable(make_policy("act_original")) == pytest.approx(83.9e6, rel=0.005)
+    assert n_trainable(make_policy("act_original")) - 9_600 == pytest.approx(83.9e6, rel=0.005)
 
 
 def test_block_deltas_match_table1():

@@ -15,8 +15,9 @@ def test_micro_quickstart_report_and_resume(tmp_path):
 
     from fewt_policy.quickstart import QuickstartConfig, plan, quickstart
 
-    cfg = QuickstartConfig(budget_minutes=0.3, out=str(tmp_path / "qs"), workers=1, progress=False)
-    p = plan(cfg.budget_minutes)
+    cfg = QuickstartConfig(budget_minutes=0.3, out=str(tmp_path / "qs"), workers=1, presets=("fewt", "act"),
+                           progress=False)
+    p = plan(cfg.budget_minutes, cfg.presets)
     res = quickstart(cfg)
     out = tmp_path / "qs"
     md = (out / "report.md").read_text()
@@ -35,6 +36,7 @@ def test_micro_quickstart_report_and_resume(tmp_path):
         assert result["episodes"] == p.eval_episodes and result["seeds"] == [10_000, 10_001][: p.eval_episodes]
         assert f"| {preset} |" in md
     assert res["train_act"]["step"] == res["train_fewt"]["step"] == p.steps
+    assert "temporal ensembling" in md and "120x160" in md
 
     t0 = time.perf_counter()
     quickstart(cfg)  # everything is done: every stage is skipped
@@ -43,3 +45,20 @@ def test_micro_quickstart_report_and_resume(tmp_path):
     (out / "stages" / "report.json").unlink()
     again = quickstart(cfg)
     assert again["eval_fewt"]["path"].endswith("eval_fewt.json")
+
+
+def test_plan_fits_the_budget_and_trains_act_only_at_full_length():
+    from fewt_policy import SCALES
+    from fewt_policy.quickstart import EVAL_S_PER_ROLLOUT, RECORD_S_PER_EPISODE, REPORT_S, TRAIN_S_PER_STEP, plan
+
+    for budget in (5, 30, 60, 120):
+        p = plan(budget)
+        cost = (p.episodes * RECORD_S_PER_EPISODE + len(p.presets) * (p.steps * TRAIN_S_PER_STEP
+                + p.eval_episodes * EVAL_S_PER_ROLLOUT) + REPORT_S)
+        assert cost <= 60 * budget * 1.01, (budget, p, cost)
+        assert p.presets[0] == "fewt"
+        if "act" in p.presets:
+            assert p.steps == SCALES["cpu"].steps
+    demo = plan(30)
+    assert demo.presets == ("fewt",) and demo.eval_episodes >= 20 and demo.episodes == 50
+    assert plan(120).presets == ("fewt", "act")

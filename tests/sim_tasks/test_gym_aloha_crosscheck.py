@@ -13,9 +13,9 @@ pytestmark = pytest.mark.mujoco
 
 
 def _gym_aloha_rewards(env_id, pose, actions, monkeypatch):
-    from sim_tasks.core import _preload_triton
+    from sim_tasks.egl_guard import guard_triton
 
-    _preload_triton()  # before dm_control opens an EGL context (see its note), whatever ran before
+    guard_triton()  # before dm_control opens an EGL context (see its note), whatever ran before
     import gym_aloha  # noqa: F401 - registers the environments
     import gym_aloha.env as aloha_env
     from dm_control.mujoco import Physics
