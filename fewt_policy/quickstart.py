@@ -167,8 +167,8 @@ def quickstart(cfg: QuickstartConfig) -> dict[str, Any]:
             # Note: the last weights, as the benchmark evaluates; validation loss does not rank closed-loop success.
             r = evaluate(EvalConfig(ckpt=str(out / preset / "last.safetensors"), task=cfg.task,
                                     episodes=p.eval_episodes, seed=EVAL_SEED + cfg.seed, workers=cfg.workers,
-                                    video_dir=str(out / "videos"), videos=1, video_format="gif", out=str(out / f"eval_{preset}.json"),
-                                    progress=cfg.progress))
+                                    video_dir=str(out / "videos"), videos=1, video_format="gif",
+                                    out=str(out / f"eval_{preset}.json"), progress=cfg.progress))
             return {"path": r["path"], "success_rate": r["success_rate"], "videos": r["videos"]}
 
         results[f"eval_{preset}"] = _stage(out, f"eval_{preset}", do_eval, step, total)
