@@ -26,7 +26,9 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "save_checkpoint", "load_checkpoint", "atomic_write"]
+from sim_tasks.atomic import atomic_write
+
+__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "save_checkpoint", "load_checkpoint"]
 
 CHECKPOINT_FORMAT = 2
 _LEGACY_FORMAT = 1
@@ -35,20 +37,6 @@ _MAGIC_ZIP = b"PK"
 
 class CheckpointError(ValueError):
     """A checkpoint cannot be used: missing, corrupt, unsafe, another format version, or an incompatible config."""
-
-
-def atomic_write(path: str | os.PathLike, write) -> Path:
-    """Call ``write(tmp_path)`` and rename the finished file onto ``path`` (never a partial file there)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
 
 
 def _version() -> str:

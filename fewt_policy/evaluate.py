@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from sim_tasks.atomic import atomic_write_text
+
 from .constants import IMAGES, IMU, QPOS
 
 logger = logging.getLogger(__name__)
@@ -137,10 +139,123 @@ def _run(task: str, seed: int, film: bool) -> dict[str, Any]:
         return rollout(_WORKER["policy"], task, seed, film)
 
 
-def evaluate(cfg: EvalConfig) -> dict[str, Any]:
-    """Evaluate a checkpoint; writes and returns the result dict."""
+class _RolloutLog:
+    """Finished rollouts of one evaluation, one JSON line each, so a killed run resumes where it stopped.
+
+    The first line names what the rollouts belong to (checkpoint digest, task, inference override);
+    a log of anything else is discarded. A line cut short by a kill is ignored.
+    """
+
+    def __init__(self, path: Path, key: dict[str, Any]) -> None:
+        self.path, self.key = path, key
+        self.done: dict[int, dict[str, Any]] = {}
+        if path.exists():
+            lines = path.read_text().splitlines()
+            if lines and _json_or_none(lines[0]) == {"key": key}:
+                for line in lines[1:]:
+                    ep = _json_or_none(line)
+                    if isinstance(ep, dict) and "seed" in ep:
+                        self.done[int(ep["seed"])] = ep
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "w") as f:  # rewritten whole: drops a torn last line
+            f.write(json.dumps({"key": key}) + "\n")
+            for ep in self.done.values():
+                f.write(json.dumps(ep) + "\n")
+
+    def add(self, ep: dict[str, Any]) -> None:
+        with open(self.path, "a") as f:
+            f.write(json.dumps({k: v for k, v in ep.items() if k != "frames"}) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def _json_or_none(line: str) -> Any:
+    try:
+        return json.loads(line)
+    except json.JSONDecodeError:
+        return None
+
+
+def _digest(path: str) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _rollouts(cfg: EvalConfig, seeds: list[int], films: set[int], log: _RolloutLog) -> list[dict[str, Any]]:
+    """Every rollout of ``seeds``: from the log when done before (unless filmed), else run and logged."""
     from tqdm import tqdm
 
+    todo = [s for s in seeds if s in films or s not in log.done]
+    threads = max(1, (os.cpu_count() or 1) // cfg.workers)
+    bar = tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc=f"eval {cfg.task}", unit="ep",
+               disable=not cfg.progress)
+    fresh: dict[int, dict[str, Any]] = {}
+    try:
+        if cfg.workers == 1 or len(todo) <= 1:
+            _init_worker(cfg.ckpt, cfg.temporal_ensemble_coeff, threads)
+            results = (_run(cfg.task, s, s in films) for s in todo)
+            for ep in results:
+                fresh[ep["seed"]] = ep
+                log.add(ep)
+                bar.update(1)
+        else:
+            import multiprocessing as mp
+
+            with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                     initargs=(cfg.ckpt, cfg.temporal_ensemble_coeff, threads)) as pool:
+                for ep in pool.map(_run, [cfg.task] * len(todo), todo, [s in films for s in todo]):
+                    fresh[ep["seed"]] = ep
+                    log.add(ep)
+                    bar.update(1)
+    finally:
+        bar.close()
+    return [fresh[s] if s in fresh else dict(log.done[s], frames=None) for s in seeds]
+
+
+def _write_videos(cfg: EvalConfig, episodes: list[dict[str, Any]]) -> list[str]:
+    from sim_tasks.recording import save_frames
+
+    videos = []
+    name = Path(cfg.ckpt).parent.name
+    stride = 4 if cfg.video_format == "gif" else 1  # gif: every 4th frame, real time, small files
+    for ep in episodes:
+        if ep["frames"] is not None and len(ep["frames"]):
+            path = Path(cfg.video_dir) / f"{name}_{cfg.task}_seed{ep['seed']}.{cfg.video_format}"
+            videos.append(str(save_frames(ep["frames"], path, stride=stride)))
+    return videos
+
+
+def _summarise(cfg: EvalConfig, task, seeds: list[int], episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    n = len(episodes)
+    stages = np.array([ep["max_stage"] for ep in episodes])
+    successes = int(np.sum(stages >= task.max_stage))
+    return {
+        "checkpoint": str(cfg.ckpt),
+        "task": cfg.task,
+        "episodes": n,
+        "seeds": seeds,
+        "stage_names": list(task.stage_names),
+        "stage_success_rates": {name: float(np.mean(stages >= k)) for k, name in enumerate(task.stage_names, 1)},
+        "success_rate": successes / n,
+        "success_ci95": wilson_interval(successes, n),
+        "mean_return": float(np.mean([ep["return"] for ep in episodes])),
+        "mean_max_reward": float(np.mean([ep["max_reward"] for ep in episodes])),
+        "max_reward": float(np.max([ep["max_reward"] for ep in episodes])),
+        "per_episode": episodes,
+    }
+
+
+def evaluate(cfg: EvalConfig) -> dict[str, Any]:
+    """Evaluate a checkpoint; writes and returns the result dict.
+
+    Finished rollouts are logged next to the result as they end, so a killed evaluation rerun with
+    the same checkpoint and settings runs only the missing seeds, with identical results.
+    """
     from sim_tasks.tasks import make_task
 
     from .train import load_policy
@@ -148,65 +263,19 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     task = make_task(cfg.task)
     load_policy(cfg.ckpt)  # a missing, unsafe or damaged checkpoint fails here, before any worker starts
     t0 = time.perf_counter()
+    out = Path(cfg.out) if cfg.out else Path(cfg.ckpt).parent / f"eval_{cfg.task}_{cfg.seed}.json"
+    key = {"checkpoint_sha256": _digest(cfg.ckpt), "task": cfg.task,
+           "temporal_ensemble_coeff": cfg.temporal_ensemble_coeff}
+    log = _RolloutLog(out.with_name(f".{out.name}.rollouts.jsonl"), key)
     seeds = [cfg.seed + i for i in range(cfg.episodes)]
     films = set(seeds[: cfg.videos]) if cfg.video_dir else set()
-    threads = max(1, (os.cpu_count() or 1) // cfg.workers)
-    episodes = []
-    bar = tqdm(total=len(seeds), desc=f"eval {cfg.task}", unit="ep", disable=not cfg.progress)
-    if cfg.workers == 1:
-        _init_worker(cfg.ckpt, cfg.temporal_ensemble_coeff, threads)
-        for s in seeds:
-            episodes.append(_run(cfg.task, s, s in films))
-            bar.update(1)
-    else:
-        import multiprocessing as mp
-
-        with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                 initargs=(cfg.ckpt, cfg.temporal_ensemble_coeff, threads)) as pool:
-            for ep in pool.map(_run, [cfg.task] * len(seeds), seeds, [s in films for s in seeds]):
-                episodes.append(ep)
-                bar.update(1)
-    bar.close()
-
-    videos = []
-    if cfg.video_dir:
-        from sim_tasks.recording import save_frames
-
-        name = Path(cfg.ckpt).parent.name
-        stride = 4 if cfg.video_format == "gif" else 1  # gif: every 4th frame, real time, small files
-        for ep in episodes:
-            if ep["frames"] is not None and len(ep["frames"]):
-                path = Path(cfg.video_dir) / f"{name}_{cfg.task}_seed{ep['seed']}.{cfg.video_format}"
-                videos.append(str(save_frames(ep["frames"], path, stride=stride)))
+    episodes = _rollouts(cfg, seeds, films, log)
+    videos = _write_videos(cfg, episodes) if cfg.video_dir else []
     for ep in episodes:
         ep.pop("frames", None)
-
-    n = len(episodes)
-    stages = np.array([ep["max_stage"] for ep in episodes])
-    stage_rates = {name: float(np.mean(stages >= k)) for k, name in enumerate(task.stage_names, start=1)}
-    successes = int(np.sum(stages >= task.max_stage))
-    result = {
-        "checkpoint": str(cfg.ckpt),
-        "task": cfg.task,
-        "episodes": n,
-        "seeds": seeds,
-        "stage_names": list(task.stage_names),
-        "stage_success_rates": stage_rates,
-        "success_rate": successes / n,
-        "success_ci95": wilson_interval(successes, n),
-        "mean_return": float(np.mean([ep["return"] for ep in episodes])),
-        "mean_max_reward": float(np.mean([ep["max_reward"] for ep in episodes])),
-        "max_reward": float(np.max([ep["max_reward"] for ep in episodes])),
-        "per_episode": episodes,
-        "videos": videos,
-        "seconds": time.perf_counter() - t0,
-        "config": asdict(cfg),
-    }
-    out = Path(cfg.out) if cfg.out else Path(cfg.ckpt).parent / f"eval_{cfg.task}_{cfg.seed}.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    os.replace(tmp, out)
+    result = {**_summarise(cfg, task, seeds, episodes), "videos": videos, "seconds": time.perf_counter() - t0,
+              "config": asdict(cfg)}
+    atomic_write_text(out, json.dumps(result, indent=2))
     result["path"] = str(out)
     return result
 

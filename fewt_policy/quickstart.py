@@ -18,11 +18,12 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
+
+from sim_tasks.atomic import atomic_write_text
 
 from .presets import SCALES, make_config
 
@@ -109,11 +110,7 @@ def _done(out: Path, stage: str) -> dict | None:
 
 
 def _finish(out: Path, stage: str, result: dict) -> dict:
-    path = out / "stages" / f"{stage}.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2, default=str))
-    os.replace(tmp, path)
+    atomic_write_text(out / "stages" / f"{stage}.json", json.dumps(result, indent=2, default=str))
     return result
 
 

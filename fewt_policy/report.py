@@ -8,6 +8,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from sim_tasks.atomic import atomic_write_text
+
 __all__ = ["write_report"]
 
 FULL_SCALE = """\
@@ -177,13 +179,7 @@ Full scale:
 
 {FULL_SCALE}
 """
-    _atomic_write(out / "report.md", md)
-    _atomic_write(out / "report.html", _html(md))
+    atomic_write_text(out / "report.md", md)
+    atomic_write_text(out / "report.html", _html(md))
     return {"markdown": str(out / "report.md"), "html": str(out / "report.html"),
             "figures": [str(f) for f in figures], "gifs": [v for r in results.values() for v in r["videos"]]}
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)

@@ -27,6 +27,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader
 
 from freqattn import FEEMA
+from sim_tasks.atomic import atomic_write
 
 from .checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint, save_checkpoint
 from .configuration_fewt import FEWTConfig
@@ -219,12 +220,13 @@ class _Logger:
                 logger.warning("tensorboard is not installed; writing CSV only")
 
     def _rewrite(self, rows: list[dict], fields: list[str]) -> None:
-        tmp = self.path.with_suffix(".tmp")
-        with open(tmp, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=fields)
-            w.writeheader()
-            w.writerows(rows)
-        os.replace(tmp, self.path)
+        def write(tmp: Path) -> None:
+            with open(tmp, "w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=fields)
+                w.writeheader()
+                w.writerows(rows)
+
+        atomic_write(self.path, write)
 
     def _truncate_after(self, step: int) -> None:
         # Rows logged after the checkpoint we resume from would be duplicated: drop them.
@@ -306,6 +308,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     val_set = EpisodeDataset(val_files, pcfg) if val_files else None
     if rank == 0:  # only once the data is known to be usable
         out.mkdir(parents=True, exist_ok=True)
+        for stale in out.glob(".*.tmp*"):  # a checkpoint or log half-written by a killed run
+            stale.unlink()
 
     last_path, best_path = out / "last.safetensors", out / "best.safetensors"
     ckpt = None

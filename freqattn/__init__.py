@@ -27,7 +27,13 @@ from .wavelets import (
     waverec2,
 )
 
-__version__ = "0.1.0"
+try:  # the one version string is the distribution's (pyproject.toml)
+    from importlib.metadata import PackageNotFoundError as _NotFound
+    from importlib.metadata import version as _version
+
+    __version__ = _version("freqattn")
+except _NotFound:  # a source tree that was never installed
+    __version__ = "0+unknown"
 
 __all__ = [
     "EMA",

@@ -9,10 +9,16 @@ control) and ``sim_tasks/<Task>EE-v0`` (end-effector control) without importing 
 
 from __future__ import annotations
 
+from importlib.metadata import PackageNotFoundError as _NotFound
+from importlib.metadata import version as _version
+
 from .egl_guard import guard_triton
 from .episode_io import DatasetError, EpisodeInfo, list_episodes, read_episode, read_episode_info, write_episode
 
-__version__ = "0.1.0"
+try:  # one distribution (freqattn, with the sim extra), one version string: pyproject.toml's
+    __version__ = _version("freqattn")
+except _NotFound:
+    __version__ = "0+unknown"
 
 # Environment name -> (task name, episode length). Kept here so registration needs no MuJoCo import;
 # tests check it against the Task classes.

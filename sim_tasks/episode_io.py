@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from .atomic import atomic_write
+
 __all__ = [
     "DatasetError",
     "EpisodeInfo",
@@ -181,9 +183,8 @@ def write_episode(path: str | os.PathLike, data: Mapping[str, Any], attrs: Mappi
 
     if compression not in (None, "gzip", "lzf"):
         raise ValueError(f"compression must be 'gzip', 'lzf' or None; got {compression!r}")
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
+
+    def write(tmp: Path) -> None:
         with h5py.File(tmp, "w", rdcc_nbytes=2 * 1024**2) as f:
             f.attrs["sim"] = True
             for k, v in attrs.items():
@@ -201,7 +202,5 @@ def write_episode(path: str | os.PathLike, data: Mapping[str, Any], attrs: Mappi
             for cam, frames in data["images"].items():
                 frames = np.asarray(frames, dtype=np.uint8)
                 img.create_dataset(cam, data=frames, chunks=(1, *frames.shape[1:]), compression=compression)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+
+    atomic_write(path, write)

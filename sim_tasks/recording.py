@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_write
 from .episode_io import DatasetError, episode_path, read_episode, read_episode_info, write_episode
 
 logger = logging.getLogger(__name__)
@@ -240,11 +241,11 @@ def save_frames(frames: np.ndarray, out: str | os.PathLike, fps: int = 50, strid
 
     frames = list(np.asarray(frames)[::stride])
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
-    if out.suffix.lower() == ".gif":
-        imageio.mimsave(tmp, frames, duration=1000 * stride / fps, loop=0)
-    else:
-        imageio.mimsave(tmp, frames, fps=fps / stride, macro_block_size=1)
-    os.replace(tmp, out)
-    return out
+
+    def write(tmp: Path) -> None:
+        if out.suffix.lower() == ".gif":
+            imageio.mimsave(tmp, frames, duration=1000 * stride / fps, loop=0)
+        else:
+            imageio.mimsave(tmp, frames, fps=fps / stride, macro_block_size=1)
+
+    return atomic_write(out, write, suffix=out.suffix)
