@@ -77,16 +77,15 @@ def ours(preset: str, scale: str, image_size, repeats: int) -> dict:
 
 def loader(data_dir: str, image_size, workers: int, batches: int = 20) -> dict:
     """Batches/s of the training loader (random chunks of recorded episodes, as training samples them)."""
-    from torch.utils.data import DataLoader
+    from torch.utils.data import DataLoader, default_collate
 
     from fewt_policy import make_config
     from fewt_policy.dataset import ChunkSampler, EpisodeDataset, list_episodes
-    from fewt_policy.train import _collate
 
     cfg = make_config("act", "full", image_size=tuple(image_size))
     ds = EpisodeDataset(list_episodes(data_dir), cfg)
     sampler = ChunkSampler(ds.lengths, BATCH, seed=0, num_steps=batches + 2)
-    it = iter(DataLoader(ds, batch_size=BATCH, sampler=sampler, num_workers=workers, collate_fn=_collate))
+    it = iter(DataLoader(ds, batch_size=BATCH, sampler=sampler, num_workers=workers, collate_fn=default_collate))
     next(it), next(it)  # worker start-up
     t0 = time.perf_counter()
     for _ in range(batches):

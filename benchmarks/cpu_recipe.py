@@ -126,12 +126,9 @@ def summary(rows: list[dict]) -> str:
 
 def plot(rows: list[dict], path: Path) -> Path:
     """Success rate (with Wilson intervals) against training step, one line per preset and seed."""
-    import matplotlib
+    from fewt_policy.analysis.plots import subplots
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.6))
+    fig, ax = subplots(figsize=(6, 3.6))
     for key in sorted({(r["preset"], r["seed"]) for r in rows}):
         sel = [r for r in rows if (r["preset"], r["seed"]) == key]
         x = [r["step"] for r in sel]
@@ -145,7 +142,6 @@ def plot(rows: list[dict], path: Path) -> Path:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 

@@ -29,7 +29,17 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import Dataset, Sampler
 
-from sim_tasks.episode_io import DatasetError, EpisodeInfo, list_episodes, read_episode_info
+from sim_tasks.episode_io import (
+    ACTION_KEY,
+    COMPRESS_LEN_KEY,
+    IMU_KEY,
+    QPOS_KEY,
+    DatasetError,
+    EpisodeInfo,
+    image_key,
+    list_episodes,
+    read_episode_info,
+)
 
 from .configuration_fewt import FEWTConfig
 from .constants import ACTIONS, IMAGES, IMU, IS_PAD, QPOS, STD_CLIP
@@ -82,9 +92,9 @@ def compute_norm_stats(files: Sequence[str], use_imu: bool = False) -> dict[str,
     """Per-dimension mean and std over every frame of ``files`` (std clipped at 1e-2, as ACT)."""
     import h5py
 
-    keys = {QPOS: "/observations/qpos", ACTIONS: "/action"}
+    keys = {QPOS: QPOS_KEY, ACTIONS: ACTION_KEY}
     if use_imu:
-        keys[IMU] = "/observations/imu"
+        keys[IMU] = IMU_KEY
     data: dict[str, list[np.ndarray]] = {k: [] for k in keys}
     for path in files:
         with h5py.File(path, "r") as f:
@@ -163,10 +173,10 @@ class EpisodeDataset(Dataset):
     def _image(self, f, info: EpisodeInfo, cam: str, t: int) -> torch.Tensor:
         if info.compressed:
             cam_index = info.cameras.index(cam)
-            n = int(f["/compress_len"][cam_index, t])
-            img = _decode_jpeg(np.asarray(f[f"/observations/images/{cam}"][t, :n]))
+            n = int(f[COMPRESS_LEN_KEY][cam_index, t])
+            img = _decode_jpeg(np.asarray(f[image_key(cam)][t, :n]))
         else:
-            img = f[f"/observations/images/{cam}"][t]
+            img = f[image_key(cam)][t]
         if img.ndim != 3 or img.shape[-1] != 3:
             raise DatasetError(
                 f"{info.path}: '/observations/images/{cam}' frame has shape {img.shape}; expected (H, W, 3)"
@@ -185,20 +195,20 @@ class EpisodeDataset(Dataset):
         f = self._file(ep)
         k = self.config.chunk_size
         first = start if info.sim else max(0, start - 1)
-        actions = np.asarray(f["/action"][first : first + k], dtype=np.float32)
+        actions = np.asarray(f[ACTION_KEY][first : first + k], dtype=np.float32)
         n = actions.shape[0]
         padded = np.zeros((k, info.action_dim), dtype=np.float32)
         padded[:n] = actions
         is_pad = np.ones(k, dtype=bool)
         is_pad[:n] = False
         sample = {
-            QPOS: torch.from_numpy(np.asarray(f["/observations/qpos"][start], dtype=np.float32)),
+            QPOS: torch.from_numpy(np.asarray(f[QPOS_KEY][start], dtype=np.float32)),
             IMAGES: torch.stack([self._image(f, info, cam, start) for cam in self.config.cameras]),
             ACTIONS: torch.from_numpy(padded),
             IS_PAD: torch.from_numpy(is_pad),
         }
         if self.config.use_imu:
-            sample[IMU] = torch.from_numpy(np.asarray(f["/observations/imu"][start], dtype=np.float32))
+            sample[IMU] = torch.from_numpy(np.asarray(f[IMU_KEY][start], dtype=np.float32))
         return sample
 
 

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 import torch.distributed as dist
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, default_collate
 
 from freqattn import FEEMA
 from sim_tasks.atomic import atomic_write
@@ -194,10 +194,6 @@ def _dist_info() -> tuple[int, int, int]:
     return int(os.environ.get("RANK", "0")), int(os.environ.get("LOCAL_RANK", "0")), world
 
 
-def _collate(samples: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
-    return {k: torch.stack([s[k] for s in samples]) for k in samples[0]}
-
-
 def _to(batch: Mapping[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
@@ -279,7 +275,7 @@ def _validate(policy: FEWTPolicy, dataset: EpisodeDataset, cfg: TrainConfig, bat
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed + 2)  # the CVAE noise of validation is fixed and leaves training's RNG alone
         for i in range(cfg.val_batches):
-            b = _to(_collate([dataset[k] for k in keys[i * batch : (i + 1) * batch]]), device)
+            b = _to(default_collate([dataset[k] for k in keys[i * batch : (i + 1) * batch]]), device)
             with autocast():
                 loss, _ = policy(b)
             losses.append(float(loss))
@@ -356,7 +352,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     # Note: the loader gets its own generator; otherwise creating its iterator draws from the global RNG
     # and a resumed run would see other dropout masks and CVAE noise than an uninterrupted one.
     loader = DataLoader(train_set, batch_size=batch_size, sampler=sampler, num_workers=cfg.num_workers,
-                        collate_fn=_collate, generator=torch.Generator().manual_seed(cfg.seed))
+                        collate_fn=default_collate, generator=torch.Generator().manual_seed(cfg.seed))
     log = _Logger(out, cfg.tensorboard, start_step) if rank == 0 else None
     params = [p for p in policy.parameters() if p.requires_grad]
     base_lrs = [g["lr"] for g in policy.parameter_groups()]  # the schedule scales these (stateless: resumes exactly)

@@ -41,6 +41,22 @@ __all__ = [
 _EPISODE_RE = re.compile(r"episode_(\d+)\.hdf5$")
 
 
+# ACT's HDF5 episode layout: the keys the reader and the writer share.
+QPOS_KEY = "/observations/qpos"
+QVEL_KEY = "/observations/qvel"
+IMU_KEY = "/observations/imu"
+ENV_STATE_KEY = "/observations/env_state"
+IMAGES_KEY = "/observations/images"
+ACTION_KEY = "/action"
+REWARD_KEY = "/reward"
+COMPRESS_LEN_KEY = "/compress_len"
+
+
+def image_key(camera: str) -> str:
+    """The dataset key of one camera's frames."""
+    return f"{IMAGES_KEY}/{camera}"
+
+
 class DatasetError(ValueError):
     """An episode file is missing, truncated or inconsistent; the message names file and key."""
 
@@ -98,9 +114,9 @@ def read_episode_info(path: str | os.PathLike) -> EpisodeInfo:
     """
     path = str(path)
     with _open(path) as f:
-        qpos = _require(f, path, "/observations/qpos")
-        action = _require(f, path, "/action")
-        images = _require(f, path, "/observations/images")
+        qpos = _require(f, path, QPOS_KEY)
+        action = _require(f, path, ACTION_KEY)
+        images = _require(f, path, IMAGES_KEY)
         cameras = tuple(images.keys())
         if not cameras:
             raise DatasetError(f"{path}: '/observations/images' holds no cameras")
@@ -111,9 +127,9 @@ def read_episode_info(path: str | os.PathLike) -> EpisodeInfo:
         length = qpos.shape[0]
         if length == 0:
             raise DatasetError(f"{path}: the episode is empty")
-        lengths = {"/action": action.shape[0]}
-        lengths.update({f"/observations/images/{c}": images[c].shape[0] for c in cameras})
-        for key in ("/observations/qvel", "/observations/imu", "/observations/env_state", "/reward"):
+        lengths = {ACTION_KEY: action.shape[0]}
+        lengths.update({image_key(c): images[c].shape[0] for c in cameras})
+        for key in (QVEL_KEY, IMU_KEY, ENV_STATE_KEY, REWARD_KEY):
             if key in f:
                 lengths[key] = f[key].shape[0]
         for key, n in lengths.items():
@@ -121,7 +137,7 @@ def read_episode_info(path: str | os.PathLike) -> EpisodeInfo:
                 raise DatasetError(f"{path}: {key!r} has {n} steps but '/observations/qpos' has {length}")
         compressed = bool(f.attrs.get("compress", False))
         if compressed:
-            clen = _require(f, path, "/compress_len")
+            clen = _require(f, path, COMPRESS_LEN_KEY)
             if clen.shape != (len(cameras), length):
                 raise DatasetError(f"{path}: '/compress_len' has shape {clen.shape}; expected {(len(cameras), length)}")
         else:
@@ -138,7 +154,7 @@ def read_episode_info(path: str | os.PathLike) -> EpisodeInfo:
             image_shape=tuple(images[cameras[0]].shape[1:]),
             sim=bool(f.attrs.get("sim", True)),
             compressed=compressed,
-            has_imu="/observations/imu" in f,
+            has_imu=IMU_KEY in f,
         )
 
 
@@ -154,13 +170,13 @@ def read_episode(path: str | os.PathLike) -> dict[str, Any]:
     with _open(path) as f:
         try:
             out: dict[str, Any] = {
-                "qpos": f["/observations/qpos"][()],
-                "action": f["/action"][()],
-                "images": {c: f[f"/observations/images/{c}"][()] for c in info.cameras},
+                "qpos": f[QPOS_KEY][()],
+                "action": f[ACTION_KEY][()],
+                "images": {c: f[image_key(c)][()] for c in info.cameras},
                 "attrs": dict(f.attrs),
             }
-            for key, name in (("/observations/qvel", "qvel"), ("/observations/env_state", "env_state"),
-                              ("/reward", "reward"), ("/observations/imu", "imu")):
+            for key, name in ((QVEL_KEY, "qvel"), (ENV_STATE_KEY, "env_state"),
+                              (REWARD_KEY, "reward"), (IMU_KEY, "imu")):
                 if key in f:
                     out[name] = f[key][()]
         except (OSError, KeyError) as err:
@@ -189,18 +205,13 @@ def write_episode(path: str | os.PathLike, data: Mapping[str, Any], attrs: Mappi
             f.attrs["sim"] = True
             for k, v in attrs.items():
                 f.attrs[k] = v
-            obs = f.create_group("observations")
-            obs.create_dataset("qpos", data=np.asarray(data["qpos"], dtype=np.float32))
-            obs.create_dataset("qvel", data=np.asarray(data["qvel"], dtype=np.float32))
-            f.create_dataset("action", data=np.asarray(data["action"], dtype=np.float32))
-            for key in ("env_state", "imu"):
-                if data.get(key) is not None:
-                    obs.create_dataset(key, data=np.asarray(data[key], dtype=np.float32))
-            if data.get("reward") is not None:
-                f.create_dataset("reward", data=np.asarray(data["reward"], dtype=np.float32))
-            img = obs.create_group("images")
+            for name, key in (("qpos", QPOS_KEY), ("qvel", QVEL_KEY), ("action", ACTION_KEY),
+                              ("env_state", ENV_STATE_KEY), ("imu", IMU_KEY), ("reward", REWARD_KEY)):
+                if data.get(name) is not None:
+                    f.create_dataset(key, data=np.asarray(data[name], dtype=np.float32))
+            f.require_group(IMAGES_KEY)
             for cam, frames in data["images"].items():
                 frames = np.asarray(frames, dtype=np.uint8)
-                img.create_dataset(cam, data=frames, chunks=(1, *frames.shape[1:]), compression=compression)
+                f.create_dataset(image_key(cam), data=frames, chunks=(1, *frames.shape[1:]), compression=compression)
 
     atomic_write(path, write)

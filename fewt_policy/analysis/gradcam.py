@@ -88,11 +88,10 @@ def gradcam_panel(policies: Sequence[tuple[str, FEWTPolicy]], obs: dict[str, tor
                   camera: int = 0, target: str | int = "first_action", title: str | None = None,
                   method: str = "gradcam") -> Path:
     """Side-by-side panel (paper Fig. 3): the frame, then each policy's heat map over it. Writes a PNG."""
-    from .plots import _plt, _save
+    from .plots import _save, subplots
 
-    plt = _plt()
     frame = obs[IMAGES][0, camera].permute(1, 2, 0).cpu().numpy()
-    fig, axes = plt.subplots(1, len(policies) + 1, figsize=(4.2 * (len(policies) + 1), 3.6), squeeze=False)
+    fig, axes = subplots(1, len(policies) + 1, figsize=(4.2 * (len(policies) + 1), 3.6), squeeze=False)
     axes = axes[0]
     axes[0].imshow(frame)
     axes[0].set_title("camera frame")

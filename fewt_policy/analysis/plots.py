@@ -26,13 +26,12 @@ __all__ = [
 ]
 
 
-def _plt():
-    import matplotlib
+def subplots(*args, figsize=None, **kwargs):
+    """``(figure, axes)`` like ``pyplot.subplots``, without pyplot: no global backend switch, nothing to close."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(*args, **kwargs)
 
 
 def _save(fig, out: str | os.PathLike) -> Path:
@@ -43,7 +42,6 @@ def _save(fig, out: str | os.PathLike) -> Path:
     description = json.dumps([{"title": ax.get_title(), "xlabel": ax.get_xlabel(), "ylabel": ax.get_ylabel()}
                               for ax in axes])
     fig.savefig(out, dpi=110, bbox_inches="tight", metadata={"Description": description})
-    _plt().close(fig)
     return out
 
 
@@ -69,8 +67,7 @@ def alpha_history(run_dir: str | os.PathLike) -> dict[str, tuple[np.ndarray, np.
 
 def plot_training_curves(runs: Mapping[str, str | os.PathLike], out: str | os.PathLike) -> Path:
     """Training L1, KL and validation loss of several runs (``{label: run_dir}``)."""
-    plt = _plt()
-    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    fig, axes = subplots(1, 3, figsize=(14, 3.8))
     for label, run in runs.items():
         m = read_metrics(run)
         for ax, key in zip(axes, ("train/l1", "train/kl", "val/loss")):
@@ -89,8 +86,7 @@ def plot_training_curves(runs: Mapping[str, str | os.PathLike], out: str | os.Pa
 
 def plot_alpha(histories: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]], out: str | os.PathLike) -> Path:
     """Fig. 6: alpha of each FE-EMA module over training (``{run label: alpha_history(run)}``)."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 3.8))
+    fig, ax = subplots(figsize=(7, 3.8))
     for label, hist in histories.items():
         for module, (steps, values) in hist.items():
             short = module.replace("model.backbone.", "")
@@ -135,8 +131,7 @@ def _spectrum(x: np.ndarray) -> np.ndarray:
 
 def plot_tsdwt_attention(att: Mapping[str, np.ndarray], out: str | os.PathLike) -> Path:
     """Fig. 7: attention weights, and the encoder output without / with TS-DWT, over channel x frequency."""
-    plt = _plt()
-    fig, axes = plt.subplots(1, 3, figsize=(17, 4.2), gridspec_kw={"wspace": 0.35})
+    fig, axes = subplots(1, 3, figsize=(17, 4.2), gridspec_kw={"wspace": 0.35})
     panels = (("weights", "TS-DWT attention weights"), ("before", "encoder output without TS-DWT"),
               ("after", "encoder output with TS-DWT"))
     for ax, (key, title) in zip(axes, panels):
@@ -161,7 +156,6 @@ def plot_success_distributions(groups: Mapping[str, Sequence[str | os.PathLike]]
         out: PNG path.
         metric: JSON key to plot (``success_rate``).
     """
-    plt = _plt()
     labels, data = [], []
     for label, files in groups.items():
         values = [100 * json.loads(Path(f).read_text())[metric] for f in files]
@@ -169,7 +163,7 @@ def plot_success_distributions(groups: Mapping[str, Sequence[str | os.PathLike]]
             raise ValueError(f"no evaluation files for {label!r}")
         labels.append(label)
         data.append(values)
-    fig, ax = plt.subplots(figsize=(2.2 + 1.6 * len(labels), 4))
+    fig, ax = subplots(figsize=(2.2 + 1.6 * len(labels), 4))
     pos = np.arange(1, len(labels) + 1)
     if all(len(d) > 1 for d in data):
         ax.violinplot(data, positions=pos, showextrema=False)

@@ -22,7 +22,7 @@ from torch import nn
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["FlopReport", "count_flops", "count_params", "EXTRA_HANDLES"]
+__all__ = ["FlopReport", "count_flops", "count_params", "extra_handles"]
 
 
 def _numel_out(scale: float = 1.0):
@@ -81,9 +81,6 @@ def extra_handles() -> dict[str, Any]:
     handles["aten::scaled_dot_product_attention"] = _sdpa
     handles.update(dict.fromkeys(_FREE, _zero))
     return handles
-
-
-EXTRA_HANDLES = extra_handles
 
 
 @dataclass
