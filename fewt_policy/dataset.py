@@ -192,6 +192,15 @@ class EpisodeDataset(Dataset):
         info = self.infos[ep]
         if not 0 <= start < info.length:
             raise IndexError(f"start {start} is outside episode {info.path} of length {info.length}")
+        try:
+            return self._sample(ep, start)
+        except DatasetError:
+            raise
+        except (OSError, KeyError, ValueError, RuntimeError) as err:  # h5py on damaged chunks, checksums
+            raise DatasetError(f"{info.path}: step {start} cannot be read (damaged file?): {err}") from err
+
+    def _sample(self, ep: int, start: int) -> dict[str, torch.Tensor]:
+        info = self.infos[ep]
         f = self._file(ep)
         k = self.config.chunk_size
         first = start if info.sim else max(0, start - 1)

@@ -107,55 +107,85 @@ def _open(path: str):
         raise DatasetError(f"{path}: cannot be opened as HDF5 (truncated or corrupt?): {err}") from err
 
 
-def read_episode_info(path: str | os.PathLike) -> EpisodeInfo:
-    """Validate one episode file's structure and describe it (no bulk data is read).
+def _check_numeric(path: str, key: str, dset) -> None:
+    kind = dset.dtype.kind
+    if kind not in "fiub":  # float, signed, unsigned, bool
+        raise DatasetError(f"{path}: {key!r} has dtype {dset.dtype}; expected a real number type")
 
-    Works for our files and for ACT / ALOHA / act++ files (``compress`` with ``/compress_len``).
+
+def _check_finite(path: str, key: str, values: np.ndarray) -> None:
+    bad = ~np.isfinite(values.astype(np.float64, copy=False))
+    if bad.any():
+        step = int(np.argwhere(bad)[0][0])
+        raise DatasetError(f"{path}: {key!r} holds NaN or infinite values (first at step {step})")
+
+
+def read_episode_info(path: str | os.PathLike) -> EpisodeInfo:
+    """Validate one episode file and describe it (image data is not read).
+
+    Checks the structure (keys, shapes, step counts, dtypes) and that qpos, action and the IMU are
+    finite (they are small and read whole, which also verifies their checksums where the file has
+    them). Any damage found raises a :class:`DatasetError` that names the file and the key. Works
+    for our files and for ACT / ALOHA / act++ files (``compress`` with ``/compress_len``).
     """
     path = str(path)
     with _open(path) as f:
-        qpos = _require(f, path, QPOS_KEY)
-        action = _require(f, path, ACTION_KEY)
-        images = _require(f, path, IMAGES_KEY)
-        cameras = tuple(images.keys())
-        if not cameras:
-            raise DatasetError(f"{path}: '/observations/images' holds no cameras")
-        if qpos.ndim != 2 or action.ndim != 2:
-            raise DatasetError(
-                f"{path}: '/observations/qpos' and '/action' must be (T, dim); got {qpos.shape} and {action.shape}"
-            )
-        length = qpos.shape[0]
-        if length == 0:
-            raise DatasetError(f"{path}: the episode is empty")
-        lengths = {ACTION_KEY: action.shape[0]}
-        lengths.update({image_key(c): images[c].shape[0] for c in cameras})
-        for key in (QVEL_KEY, IMU_KEY, ENV_STATE_KEY, REWARD_KEY):
-            if key in f:
-                lengths[key] = f[key].shape[0]
-        for key, n in lengths.items():
-            if n != length:
-                raise DatasetError(f"{path}: {key!r} has {n} steps but '/observations/qpos' has {length}")
-        compressed = bool(f.attrs.get("compress", False))
-        if compressed:
-            clen = _require(f, path, COMPRESS_LEN_KEY)
-            if clen.shape != (len(cameras), length):
-                raise DatasetError(f"{path}: '/compress_len' has shape {clen.shape}; expected {(len(cameras), length)}")
-        else:
-            for c in cameras:
-                shape = images[c].shape
-                if len(shape) != 4 or shape[-1] != 3:
-                    raise DatasetError(f"{path}: '/observations/images/{c}' has shape {shape}; expected (T, H, W, 3)")
-        return EpisodeInfo(
-            path=path,
-            length=length,
-            state_dim=qpos.shape[1],
-            action_dim=action.shape[1],
-            cameras=cameras,
-            image_shape=tuple(images[cameras[0]].shape[1:]),
-            sim=bool(f.attrs.get("sim", True)),
-            compressed=compressed,
-            has_imu=IMU_KEY in f,
-        )
+        try:
+            return _describe(f, path)
+        except DatasetError:
+            raise
+        except (OSError, KeyError, ValueError, TypeError, RuntimeError) as err:
+            raise DatasetError(f"{path}: damaged file (cannot read its structure): {err}") from err
+
+
+def _describe(f, path: str) -> EpisodeInfo:
+    qpos = _require(f, path, QPOS_KEY)
+    action = _require(f, path, ACTION_KEY)
+    images = _require(f, path, IMAGES_KEY)
+    cameras = tuple(images.keys())
+    if not cameras:
+        raise DatasetError(f"{path}: {IMAGES_KEY!r} holds no cameras")
+    if qpos.ndim != 2 or action.ndim != 2 or 0 in qpos.shape[1:] + action.shape[1:]:
+        raise DatasetError(f"{path}: {QPOS_KEY!r} and {ACTION_KEY!r} must be (T, dim) with dim > 0; "
+                           f"got {qpos.shape} and {action.shape}")
+    length = qpos.shape[0]
+    if length == 0:
+        raise DatasetError(f"{path}: the episode is empty ({QPOS_KEY!r} has 0 steps)")
+    lengths = {ACTION_KEY: action.shape[0]}
+    lengths.update({image_key(c): images[c].shape[0] for c in cameras})
+    for key in (QVEL_KEY, IMU_KEY, ENV_STATE_KEY, REWARD_KEY):
+        if key in f:
+            lengths[key] = f[key].shape[0]
+    for key, n in lengths.items():
+        if n != length:
+            raise DatasetError(f"{path}: {key!r} has {n} steps but {QPOS_KEY!r} has {length}")
+    for key in (QPOS_KEY, ACTION_KEY, IMU_KEY):
+        if key in f:
+            _check_numeric(path, key, f[key])
+            _check_finite(path, key, f[key][()])
+    compressed = bool(f.attrs.get("compress", False))
+    if compressed:
+        clen = _require(f, path, COMPRESS_LEN_KEY)
+        if clen.shape != (len(cameras), length):
+            expected = (len(cameras), length)
+            raise DatasetError(f"{path}: {COMPRESS_LEN_KEY!r} has shape {clen.shape}; expected {expected}")
+    for c in cameras:
+        shape, dtype = images[c].shape, images[c].dtype
+        if dtype != np.uint8:
+            raise DatasetError(f"{path}: {image_key(c)!r} has dtype {dtype}; expected uint8")
+        if not compressed and (len(shape) != 4 or shape[-1] != 3 or 0 in shape):
+            raise DatasetError(f"{path}: {image_key(c)!r} has shape {shape}; expected (T, H, W, 3)")
+    return EpisodeInfo(
+        path=path,
+        length=length,
+        state_dim=qpos.shape[1],
+        action_dim=action.shape[1],
+        cameras=cameras,
+        image_shape=tuple(images[cameras[0]].shape[1:]),
+        sim=bool(f.attrs.get("sim", True)),
+        compressed=compressed,
+        has_imu=IMU_KEY in f,
+    )
 
 
 def read_episode(path: str | os.PathLike) -> dict[str, Any]:
@@ -179,8 +209,8 @@ def read_episode(path: str | os.PathLike) -> dict[str, Any]:
                               (REWARD_KEY, "reward"), (IMU_KEY, "imu")):
                 if key in f:
                     out[name] = f[key][()]
-        except (OSError, KeyError) as err:
-            raise DatasetError(f"{path}: data cannot be read (truncated?): {err}") from err
+        except (OSError, KeyError, ValueError) as err:
+            raise DatasetError(f"{path}: data cannot be read (truncated or corrupt?): {err}") from err
     return out
 
 
@@ -201,17 +231,19 @@ def write_episode(path: str | os.PathLike, data: Mapping[str, Any], attrs: Mappi
         raise ValueError(f"compression must be 'gzip', 'lzf' or None; got {compression!r}")
 
     def write(tmp: Path) -> None:
-        with h5py.File(tmp, "w", rdcc_nbytes=2 * 1024**2) as f:
+        # Note: libver="latest" gives checksummed metadata (object headers, B-trees); readable by HDF5 >= 1.10.
+        with h5py.File(tmp, "w", libver="latest", rdcc_nbytes=2 * 1024**2) as f:
             f.attrs["sim"] = True
             for k, v in attrs.items():
                 f.attrs[k] = v
             for name, key in (("qpos", QPOS_KEY), ("qvel", QVEL_KEY), ("action", ACTION_KEY),
                               ("env_state", ENV_STATE_KEY), ("imu", IMU_KEY), ("reward", REWARD_KEY)):
                 if data.get(name) is not None:
-                    f.create_dataset(key, data=np.asarray(data[name], dtype=np.float32))
+                    f.create_dataset(key, data=np.asarray(data[name], dtype=np.float32), fletcher32=True)
             f.require_group(IMAGES_KEY)
             for cam, frames in data["images"].items():
                 frames = np.asarray(frames, dtype=np.uint8)
-                f.create_dataset(image_key(cam), data=frames, chunks=(1, *frames.shape[1:]), compression=compression)
+                f.create_dataset(image_key(cam), data=frames, chunks=(1, *frames.shape[1:]), compression=compression,
+                                 fletcher32=True)  # a checksum per chunk: damaged bytes fail loudly on read
 
     atomic_write(path, write)
