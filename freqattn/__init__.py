@@ -8,7 +8,7 @@ from .ema import EMA, FEEMA
 from .fecam import FECAM, dct_matrix
 from .helpers import insert_block
 from .hwd import HWD, WaveletDownsample
-from .registry import create_block, get_block, list_blocks, register_block
+from .registry import BLOCK_KINDS, block_kind, create_block, get_block, list_blocks, register_block
 from .ts_dwt import TSDWT
 from .wavelets import (
     MODES,
@@ -47,6 +47,8 @@ __all__ = [
     "IDWT1d",
     "IDWT2d",
     "MODES",
+    "BLOCK_KINDS",
+    "block_kind",
     "create_block",
     "dct_matrix",
     "dwt",

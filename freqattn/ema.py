@@ -92,11 +92,14 @@ class EMA(_GroupedAttention):
     Args:
         channels: Number of input channels C; must be divisible by ``factor``.
         factor: Number of channel groups G.
-        **kwargs: timm's ``device`` / ``dtype`` factory keywords.
+        device: Device of the parameters (timm's factory keyword).
+        dtype: Dtype of the parameters (timm's factory keyword).
+        **kwargs: What timm's families pass to an attention module (``act_layer``,
+            ``rd_channels``, ...; ``freqattn.helpers.TIMM_IGNORED_KWARGS``): accepted and ignored.
     """
 
-    def __init__(self, channels: int, factor: int = 32, **kwargs: Any) -> None:
-        dd = factory_kwargs(kwargs)
+    def __init__(self, channels: int, factor: int = 32, *, device=None, dtype=None, **kwargs: Any) -> None:
+        dd = factory_kwargs(kwargs, device, dtype)
         super().__init__(channels, factor, "EMA", dd)
         cg = channels // factor
         self.conv3x3 = nn.Conv2d(cg, cg, kernel_size=3, padding=1, **dd)
@@ -149,13 +152,17 @@ class FEEMA(_GroupedAttention):
         factor: Number of channel groups G.
         wavelet: A pywt discrete wavelet for the frequency branch.
         freq_groups: Groups of the sub-band convolution; must divide ``4 * cg``.
-        **kwargs: timm's ``device`` / ``dtype`` factory keywords.
+        device: Device of the parameters (timm's factory keyword).
+        dtype: Dtype of the parameters (timm's factory keyword).
+        **kwargs: What timm's families pass to an attention module (``act_layer``,
+            ``rd_channels``, ...; ``freqattn.helpers.TIMM_IGNORED_KWARGS``): accepted and ignored.
     """
 
     def __init__(
-        self, channels: int, factor: int = 32, wavelet: str = "haar", freq_groups: int | None = None, **kwargs: Any
+        self, channels: int, factor: int = 32, wavelet: str = "haar", freq_groups: int | None = None, *,
+        device=None, dtype=None, **kwargs: Any,
     ) -> None:
-        dd = factory_kwargs(kwargs)
+        dd = factory_kwargs(kwargs, device, dtype)
         super().__init__(channels, factor, "FEEMA", dd)
         cg = channels // factor
         if freq_groups is None:

@@ -56,14 +56,18 @@ class FECAM(nn.Module):
         hidden_ratio: Width of the hidden layer as a multiple of L.
         dropout: Dropout probability in the fully connected layers.
         norm: Apply LayerNorm(L) to the weights, as the official code.
-        **kwargs: timm's ``device`` / ``dtype`` factory keywords.
+        device: Device of the parameters (timm's factory keyword).
+        dtype: Dtype of the parameters (timm's factory keyword).
+        **kwargs: What timm's families pass to an attention module (``act_layer``, ...;
+            ``freqattn.helpers.TIMM_IGNORED_KWARGS``): accepted and ignored.
     """
 
     def __init__(
-        self, seq_len: int, hidden_ratio: int = 2, dropout: float = 0.1, norm: bool = True, **kwargs: Any
+        self, seq_len: int, hidden_ratio: int = 2, dropout: float = 0.1, norm: bool = True, *,
+        device=None, dtype=None, **kwargs: Any,
     ) -> None:
         super().__init__()
-        dd = factory_kwargs(kwargs)
+        dd = factory_kwargs(kwargs, device, dtype)
         if not isinstance(seq_len, int) or seq_len <= 0:
             raise ValueError(f"FECAM: seq_len must be a positive int; got {seq_len!r}")
         if not isinstance(hidden_ratio, int) or hidden_ratio <= 0:

@@ -10,7 +10,7 @@ from torch import nn
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["check_rank", "check_divisible", "check_min_size", "insert_block", "factory_kwargs"]
+__all__ = ["check_rank", "check_divisible", "check_min_size", "insert_block", "factory_kwargs", "TIMM_IGNORED_KWARGS"]
 
 
 def check_rank(x: torch.Tensor, rank: int, name: str, layout: str) -> None:
@@ -47,17 +47,25 @@ def check_min_size(sizes: Sequence[int], minimum: int, name: str, what: str = "s
         raise ValueError(f"{name} needs a {what} of at least {minimum} per axis; got {tuple(sizes)}")
 
 
-def factory_kwargs(kwargs: dict) -> dict:
-    """Pick timm's ``device``/``dtype`` factory keywords out of ``kwargs``.
+# What timm's model families pass to the attention module they build, beyond the channel count and
+# device/dtype: EfficientNet/MobileNet ``se_layer(chs, act_layer=...)``, CSPNet/ByobNet/RegNet
+# ``attn_layer(chs, act_layer=..., rd_channels=...)``, SE-style helpers (rd_ratio, rd_divisor,
+# rd_round_fn, gate_layer, force_act_layer). The freqattn blocks have no reduction MLP and use their
+# own non-linearities (the paper's), so they accept and ignore these.
+TIMM_IGNORED_KWARGS = ("act_layer", "gate_layer", "force_act_layer", "rd_ratio", "rd_channels", "rd_divisor",
+                       "rd_round_fn", "norm_layer")
 
-    timm (>= 1.0.21) calls ``attn_layer(channels, device=..., dtype=...)``; every block accepts and
-    forwards them to its parameters. Any other unknown keyword raises a TypeError, so typos are not
-    silently ignored.
+
+def factory_kwargs(kwargs: dict, device=None, dtype=None) -> dict:
+    """The ``device``/``dtype`` factory keywords for a block's parameters; checks the rest of ``kwargs``.
+
+    Keywords in :data:`TIMM_IGNORED_KWARGS` are dropped; any other unknown keyword raises a
+    TypeError, so typos are not silently ignored.
     """
-    dd = {k: kwargs.pop(k) for k in ("device", "dtype") if k in kwargs}
-    if kwargs:
-        raise TypeError(f"unexpected keyword arguments {sorted(kwargs)}")
-    return dd
+    unknown = sorted(k for k in kwargs if k not in TIMM_IGNORED_KWARGS)
+    if unknown:
+        raise TypeError(f"unexpected keyword arguments {unknown}")
+    return {k: v for k, v in (("device", device), ("dtype", dtype)) if v is not None}
 
 
 def insert_block(model: nn.Module, after: str, block: nn.Module, name: str | None = None) -> nn.Module:

@@ -41,7 +41,10 @@ class WaveletDownsample(nn.Module):
         out_channels: Number of output channels; defaults to ``in_channels``.
         stride: Must be 2 (the DWT halves each spatial axis).
         wavelet: A pywt discrete wavelet.
-        **kwargs: ``channels`` (alias of ``in_channels``) and timm's ``device`` / ``dtype``.
+        device: Device of the parameters (timm's factory keyword).
+        dtype: Dtype of the parameters (timm's factory keyword).
+        **kwargs: ``channels`` (alias of ``in_channels``); timm's ``act_layer`` and the other
+            ``freqattn.helpers.TIMM_IGNORED_KWARGS`` are accepted and ignored.
     """
 
     def __init__(
@@ -50,6 +53,9 @@ class WaveletDownsample(nn.Module):
         out_channels: int | None = None,
         stride: int = 2,
         wavelet: str = "haar",
+        *,
+        device=None,
+        dtype=None,
         **kwargs: Any,
     ) -> None:
         super().__init__()
@@ -58,7 +64,7 @@ class WaveletDownsample(nn.Module):
             in_channels = alias
         elif alias is not None and alias != in_channels:
             raise ValueError(f"WaveletDownsample: in_channels={in_channels} and channels={alias} disagree")
-        dd = factory_kwargs(kwargs)
+        dd = factory_kwargs(kwargs, device, dtype)
         if not isinstance(in_channels, int) or in_channels <= 0:
             raise ValueError(f"WaveletDownsample: in_channels must be a positive int; got {in_channels!r}")
         out_channels = in_channels if out_channels is None else out_channels

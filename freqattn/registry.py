@@ -1,4 +1,16 @@
-"""A name -> class registry of the freqattn blocks, in the style of timm's ``create_act``."""
+"""A name -> block registry in the style of timm's ``create_act``, split by what a block is for.
+
+Kinds (the contract each key keeps):
+
+- ``"attn2d"``: ``(B, C, H, W) -> (B, C, H, W)``, built as ``cls(channels, **kwargs)``; a drop-in
+  for timm's ``attn_layer`` / ``se_layer`` hooks and for :func:`freqattn.insert_block`
+  (``ema``, ``fe_ema``).
+- ``"downsample"``: ``(B, C, H, W) -> (B, C_out, H/2, W/2)``, built as ``cls(channels, ...)``; for
+  timm's ``aa_layer`` or in place of a strided convolution, not an ``attn_layer`` (``hwd``).
+- ``"sequence"``: token or time-series blocks: ``ts_dwt`` maps ``(B, T, C)`` to the same shape and
+  is built from the channel count; ``fecam`` maps ``(B, C, L)`` to the same shape and is built
+  from the sequence length ``L``, not the channels.
+"""
 
 from __future__ import annotations
 
@@ -11,29 +23,41 @@ from .fecam import FECAM
 from .hwd import WaveletDownsample
 from .ts_dwt import TSDWT
 
-__all__ = ["create_block", "get_block", "list_blocks", "register_block"]
+__all__ = ["BLOCK_KINDS", "block_kind", "create_block", "get_block", "list_blocks", "register_block"]
 
-_BLOCKS: dict[str, Callable[..., nn.Module]] = dict(
-    ema=EMA,
-    fe_ema=FEEMA,
-    hwd=WaveletDownsample,
-    ts_dwt=TSDWT,
-    fecam=FECAM,
-)
+BLOCK_KINDS = ("attn2d", "downsample", "sequence")
 
-
-def list_blocks() -> list[str]:
-    """Sorted names of the registered blocks."""
-    return sorted(_BLOCKS)
+_BLOCKS: dict[str, tuple[Callable[..., nn.Module], str]] = {
+    "ema": (EMA, "attn2d"),
+    "fe_ema": (FEEMA, "attn2d"),
+    "hwd": (WaveletDownsample, "downsample"),
+    "ts_dwt": (TSDWT, "sequence"),
+    "fecam": (FECAM, "sequence"),
+}
 
 
-def register_block(name: str, cls: Callable[..., nn.Module]) -> None:
-    """Register ``cls`` under ``name``; it must take the channel count as its first argument."""
+def list_blocks(kind: str | None = None) -> list[str]:
+    """Sorted names of the registered blocks, optionally of one kind (see :data:`BLOCK_KINDS`)."""
+    if kind is not None and kind not in BLOCK_KINDS:
+        raise ValueError(f"unknown block kind {kind!r}; choose from {BLOCK_KINDS}")
+    return sorted(name for name, (_, k) in _BLOCKS.items() if kind is None or k == kind)
+
+
+def register_block(name: str, cls: Callable[..., nn.Module], kind: str = "attn2d") -> None:
+    """Register ``cls`` under ``name`` as a block of ``kind`` (keeping that kind's contract)."""
     if not isinstance(name, str) or not name:
         raise ValueError(f"register_block: name must be a non-empty str; got {name!r}")
+    if kind not in BLOCK_KINDS:
+        raise ValueError(f"register_block: kind must be one of {BLOCK_KINDS}; got {kind!r}")
     if name in _BLOCKS:
-        raise ValueError(f"register_block: {name!r} is already registered to {_BLOCKS[name]!r}")
-    _BLOCKS[name] = cls
+        raise ValueError(f"register_block: {name!r} is already registered to {_BLOCKS[name][0]!r}")
+    _BLOCKS[name] = (cls, kind)
+
+
+def block_kind(name: str) -> str:
+    """The kind of a registered block."""
+    get_block(name)
+    return _BLOCKS[name.lower()][1]
 
 
 def get_block(name: str | Callable[..., nn.Module]) -> Callable[..., nn.Module]:
@@ -41,10 +65,10 @@ def get_block(name: str | Callable[..., nn.Module]) -> Callable[..., nn.Module]:
     if callable(name) and not isinstance(name, nn.Module):
         return name
     if isinstance(name, str) and name.lower() in _BLOCKS:
-        return _BLOCKS[name.lower()]
+        return _BLOCKS[name.lower()][0]
     raise ValueError(f"unknown block {name!r}; choose from {list_blocks()}")
 
 
 def create_block(name: str | Callable[..., nn.Module], channels: int, **kwargs) -> nn.Module:
-    """Build a block by name: ``create_block("fe_ema", 512, factor=16)``."""
+    """Build a block by name: ``create_block("fe_ema", 512, factor=16)`` (``fecam`` takes the sequence length)."""
     return get_block(name)(channels, **kwargs)

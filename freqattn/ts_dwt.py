@@ -48,14 +48,18 @@ class TSDWT(nn.Module):
         wavelet: A pywt discrete wavelet.
         mode: DWT extension mode (see ``freqattn.wavelets.MODES``).
         kernel_size: Kernel size of the Conv1d fusion (odd).
-        **kwargs: timm's ``device`` / ``dtype`` factory keywords.
+        device: Device of the parameters (timm's factory keyword).
+        dtype: Dtype of the parameters (timm's factory keyword).
+        **kwargs: What timm's families pass to an attention module (``act_layer``, ...;
+            ``freqattn.helpers.TIMM_IGNORED_KWARGS``): accepted and ignored.
     """
 
     def __init__(
-        self, channels: int, wavelet: str = "haar", mode: str = "zero", kernel_size: int = 3, **kwargs: Any
+        self, channels: int, wavelet: str = "haar", mode: str = "zero", kernel_size: int = 3, *,
+        device=None, dtype=None, **kwargs: Any,
     ) -> None:
         super().__init__()
-        dd = factory_kwargs(kwargs)
+        dd = factory_kwargs(kwargs, device, dtype)
         if not isinstance(channels, int) or channels <= 0:
             raise ValueError(f"TSDWT: channels must be a positive int; got {channels!r}")
         if not isinstance(kernel_size, int) or kernel_size <= 0 or kernel_size % 2 == 0:

@@ -37,7 +37,7 @@ class MobileTransferCube(TransferCube):
 
     name = "mobile_transfer_cube"
     drive_steps = 100
-    episode_len = 100 + 400
+    episode_len = drive_steps + TransferCube.episode_len
     start_offset = 0.3
     mobile = True
 

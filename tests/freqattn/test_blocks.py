@@ -175,6 +175,8 @@ def test_fecam_params_shape_and_gradient_to_input(seq_len):
 
 def test_registry_round_trip():
     assert fa.list_blocks() == sorted(["ema", "fe_ema", "hwd", "ts_dwt", "fecam"])
+    assert fa.list_blocks("attn2d") == ["ema", "fe_ema"] and fa.block_kind("fecam") == "sequence"
+    assert fa.list_blocks("downsample") == ["hwd"]
     assert isinstance(fa.create_block("fe_ema", 64, factor=8), fa.FEEMA)
     assert fa.get_block(fa.EMA) is fa.EMA
     with pytest.raises(ValueError, match=r"unknown block 'cbam'; choose from \['ema'"):
@@ -248,3 +250,18 @@ def test_feema_torch_compile_matches_eager():
     x = torch.randn(2, 64, 15, 20)
     with torch.no_grad():
         torch.testing.assert_close(torch.compile(m)(x), m(x), atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("block", [fa.EMA, fa.FEEMA])
+def test_blocks_take_the_keywords_timm_families_pass(block):
+    timm = pytest.importorskip("timm")
+    x = torch.randn(1, 3, 64, 64)
+    # EfficientNet builds se_layer(chs, act_layer=..., device=..., dtype=...); channel counts must divide
+    # the groups, so the factor is chosen per model.
+    eff = timm.create_model("efficientnet_b0", num_classes=0, se_layer=functools.partial(block, factor=8))
+    assert isinstance(eff.blocks[1][0].se, block)
+    eff(x).sum().backward()
+    m = block(64, factor=8, act_layer=torch.nn.SiLU, rd_channels=16, device="cpu", dtype=torch.float64)
+    assert all(p.dtype == torch.float64 for p in m.parameters())
+    with pytest.raises(TypeError, match="fatcor"):
+        block(64, fatcor=8)
