@@ -10,9 +10,9 @@ driver: our environments, gym_aloha's dm_control ones) crashes with SIGSEGV insi
 - triton already imported, or not installed: nothing to do;
 - llvmpipe not loaded yet: import triton now, so that the safe order holds whatever renders later;
 - llvmpipe already loaded (someone rendered first): importing triton would crash, so triton is
-  made unimportable instead. ``import triton`` then raises an ImportError that says why and what
-  to do; torch treats that as "triton not installed", and ``torch.compile`` on the CPU, which
-  generates C++ and does not need triton, keeps working.
+  made unimportable instead. ``import triton`` then raises a ModuleNotFoundError that says why
+  and what to do; torch treats that as "triton not installed", and ``torch.compile`` on the CPU,
+  which generates C++ and does not need triton, keeps working.
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ class _TritonBlocker(importlib.abc.MetaPathFinder):
 
     def find_spec(self, name, path=None, target=None):
         if name == "triton" or name.startswith("triton."):
-            raise ImportError(TRITON_BLOCKED_MESSAGE, name=name)
+            raise ModuleNotFoundError(TRITON_BLOCKED_MESSAGE, name=name)  # what "not installed" raises
         return None
 
 
