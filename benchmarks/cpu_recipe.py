@@ -12,10 +12,11 @@ Protocol (issue "Policies that see and succeed"):
   with the checkpoint's own inference mode (the recipe's temporal ensembling): ``--curve-episodes``
   rollouts for the intermediate checkpoints, ``--episodes`` (50) for the final one.
 
-Every finished evaluation is written at once, atomically, as a small JSON file in ``--results``
-(committed, so the study can move between machines); a rerun skips what is there and resumes an
-interrupted training run from its last checkpoint. The summary table and the success curve figure are
-rebuilt from the JSON files alone.
+Every finished evaluation is written at once, atomically, as a small JSON file in
+``--results/<recipe>/`` (committed, so the study can move between machines), where ``<recipe>`` is a
+digest of the ``cpu`` scale's settings: a changed recipe is a new study and never mixes with an
+old one. A rerun skips what is there and resumes an interrupted training run from its last
+checkpoint. The summary table and the success curve figure are rebuilt from the JSON files alone.
 
 Cost, measured on the project's 2-core CPU: about 0.2 s per training step at batch 8 in bf16
 (12k steps: 40-45 minutes when the machine is otherwise idle), 4-5 minutes for 50 rollouts with
@@ -51,6 +52,18 @@ def _write_json(path: Path, obj: dict) -> None:
     from sim_tasks.atomic import atomic_write_text
 
     atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
+
+
+def recipe_id() -> str:
+    """A short digest of the ``cpu`` scale (policy overrides, steps, precision): names a study."""
+    import hashlib
+
+    from fewt_policy import SCALES
+
+    scale = SCALES["cpu"]
+    text = json.dumps({"policy": dict(scale.policy), "steps": scale.steps, "bf16": scale.bf16,
+                       "channels_last": scale.channels_last}, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:8]
 
 
 def ensure_data(data: Path, image_size, workers: int) -> None:
@@ -152,7 +165,7 @@ def main() -> None:
     ap.add_argument("--data", default="data/tc120")
     ap.add_argument("--runs", default="runs/cpu_recipe")
     ap.add_argument("--results", default="docs/results/cpu_recipe")
-    ap.add_argument("--figure", default="docs/figures/cpu_recipe_success.png")
+    ap.add_argument("--figure", default=None, help="default: docs/figures/cpu_recipe_<recipe>.png")
     ap.add_argument("--keep-every", type=int, default=3000)
     ap.add_argument("--episodes", type=int, default=50, help="rollouts of the final checkpoint")
     ap.add_argument("--curve-episodes", type=int, default=20, help="rollouts of each intermediate checkpoint")
@@ -164,7 +177,9 @@ def main() -> None:
     sys.path.insert(0, ROOT)
     from fewt_policy import SCALES, make_config
 
-    data, runs, results = Path(args.data), Path(args.runs), Path(args.results)
+    recipe = recipe_id()
+    data, runs, results = Path(args.data), Path(args.runs) / recipe, Path(args.results) / recipe
+    logging.info("recipe %s: %s", recipe, dict(SCALES["cpu"].policy))
     if not args.report_only:
         ensure_data(data, make_config("act", "cpu").image_size, args.workers)
         steps = SCALES["cpu"].steps
@@ -189,7 +204,7 @@ def main() -> None:
     rows = load_results(results)
     print(summary(rows))
     if rows:
-        print(plot(rows, Path(args.figure)))
+        print(plot(rows, Path(args.figure or f"docs/figures/cpu_recipe_{recipe}.png")))
 
 
 if __name__ == "__main__":
