@@ -54,14 +54,20 @@ def _write_json(path: Path, obj: dict) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
 
 
-def recipe_id() -> str:
-    """A short digest of the ``cpu`` scale (policy overrides, steps, precision): names a study."""
+def recipe_id(training_only: bool = False) -> str:
+    """A short digest of the ``cpu`` scale (policy overrides, steps, precision): names a study.
+
+    With ``training_only`` the inference settings are left out: recipes that train alike share
+    their training runs (``runs/<id>/``) and differ only in their results.
+    """
     import hashlib
 
     from fewt_policy import SCALES
+    from fewt_policy.train import INFERENCE_FIELDS
 
     scale = SCALES["cpu"]
-    text = json.dumps({"policy": dict(scale.policy), "steps": scale.steps, "bf16": scale.bf16,
+    policy = {k: v for k, v in scale.policy.items() if not (training_only and k in INFERENCE_FIELDS)}
+    text = json.dumps({"policy": policy, "steps": scale.steps, "bf16": scale.bf16,
                        "channels_last": scale.channels_last}, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:8]
 
@@ -101,8 +107,13 @@ def evaluate_checkpoint(path: Path, preset: str, seed: int, episodes: int, worke
     from fewt_policy.train import load_checkpoint
 
     ckpt = load_checkpoint(path)
+    from fewt_policy import make_config
+
+    recipe = make_config(preset, "cpu")  # evaluated the recipe's way, whatever the checkpoint says
     r = evaluate(EvalConfig(ckpt=str(path), task=TASK, episodes=episodes, seed=EVAL_SEED, workers=workers,
-                            out=str(path.with_suffix(".eval.json")), progress=False))
+                            temporal_ensemble_coeff=recipe.temporal_ensemble_coeff,
+                            n_action_steps=recipe.action_steps if recipe.temporal_ensemble_coeff is None else None,
+                            out=str(path.with_name(f"{path.stem}.{recipe_id()}.eval.json")), progress=False))
     result = {
         "preset": preset, "seed": seed, "step": int(ckpt["step"]), "task": TASK,
         "train_seconds": _train_seconds(ckpt, path.parent),
@@ -110,8 +121,7 @@ def evaluate_checkpoint(path: Path, preset: str, seed: int, episodes: int, worke
         "successes": round(r["success_rate"] * r["episodes"]), "success_rate": r["success_rate"],
         "success_ci95": r["success_ci95"], "stage_success_rates": r["stage_success_rates"],
         "mean_max_reward": r["mean_max_reward"], "inference": {
-            "temporal_ensemble_coeff": ckpt["config"]["temporal_ensemble_coeff"],
-            "n_action_steps": ckpt["config"]["n_action_steps"]},
+            "temporal_ensemble_coeff": recipe.temporal_ensemble_coeff, "n_action_steps": recipe.action_steps},
         "eval_seconds": r["seconds"], "policy_config": ckpt["config"], "commit": _commit(),
     }
     _write_json(out, result)
@@ -178,7 +188,7 @@ def main() -> None:
     from fewt_policy import SCALES, make_config
 
     recipe = recipe_id()
-    data, runs, results = Path(args.data), Path(args.runs) / recipe, Path(args.results) / recipe
+    data, runs, results = Path(args.data), Path(args.runs) / recipe_id(training_only=True), Path(args.results) / recipe
     logging.info("recipe %s: %s", recipe, dict(SCALES["cpu"].policy))
     if not args.report_only:
         ensure_data(data, make_config("act", "cpu").image_size, args.workers)

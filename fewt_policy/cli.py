@@ -120,7 +120,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
     cfg = _checked(lambda: EvalConfig(ckpt=args.ckpt, task=args.task, episodes=args.episodes, seed=args.seed,
                                       workers=args.workers, video_dir=args.video, out=args.out,
-                                      temporal_ensemble_coeff=args.temporal_ensemble))
+                                      temporal_ensemble_coeff=args.temporal_ensemble,
+                                      n_action_steps=args.chunk_queue))
     result = evaluate(cfg)
     print(format_result(result))
     print(f"result: {result['path']}")
@@ -256,6 +257,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="JSON result path")
     p.add_argument("--temporal-ensemble", type=float, default=None, metavar="K",
                    help="temporal ensembling with weights exp(-K i) (ACT: 0.01)")
+    p.add_argument("--chunk-queue", type=int, default=None, metavar="N",
+                   help="chunk queue: execute N actions of each predicted chunk (ACT without ensembling: 100)")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("flops", help="parameters and FLOPs per preset (Table I)")

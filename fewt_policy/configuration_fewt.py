@@ -55,6 +55,9 @@ class FEWTConfig:
               (docs/benchmarks.md), free of BatchNorm's train/eval statistics gap at batch 8 on
               highly correlated frames, and the norm whose closed-loop success was measured
               (docs/results.md).
+        backbone_output_stride: 32 (ACT), or 16 to dilate ``layer4`` instead of striding it (DETR's
+            "DC5"): the same weights, a feature map twice as fine in each axis (8x10 tokens at
+            120x160 instead of 4x5), about 1.7x the backbone's compute.
         backbone_attn: ``"none"``, ``"ema"`` or ``"fe_ema"``: the freqattn block in the backbone.
         backbone_attn_placement: ``"layer4"``: one block after ``layer4`` (matches Table I's
             parameter deltas); ``"blocks"``: one in every residual block, through timm's
@@ -111,6 +114,7 @@ class FEWTConfig:
     backbone: str = "resnet18"
     pretrained_backbone: bool = False
     backbone_norm: str = "auto"
+    backbone_output_stride: int = 32
     backbone_attn: str = "none"
     backbone_attn_placement: str = "layer4"
     backbone_attn_factor: int = 32
@@ -186,6 +190,8 @@ class FEWTConfig:
                 "FEWTConfig.backbone_norm='groupnorm' has no ImageNet weights to load (they were trained with "
                 "BatchNorm); use 'frozen_batchnorm', 'batchnorm' or 'auto' with pretrained_backbone=True"
             )
+        if self.backbone_output_stride not in (16, 32):
+            raise ValueError(f"FEWTConfig.backbone_output_stride must be 16 or 32; got {self.backbone_output_stride!r}")
         if self.backbone_attn_placement not in ATTN_PLACEMENTS:
             raise ValueError(
                 f"FEWTConfig.backbone_attn_placement must be one of {ATTN_PLACEMENTS}; "

@@ -45,7 +45,10 @@ class EvalConfig:
         videos: How many rollouts to film.
         video_format: ``"mp4"`` or ``"gif"``.
         out: JSON result path (default: ``<ckpt dir>/eval_<task>_<seed>.json``).
-        temporal_ensemble_coeff: Override the checkpoint's inference mode (``None``: keep it).
+        temporal_ensemble_coeff: Evaluate with temporal ensembling of this ``k`` (``None``: the
+            checkpoint's inference mode, unless ``n_action_steps`` is set).
+        n_action_steps: Evaluate with the chunk queue, executing this many actions per chunk
+            (``None``: the checkpoint's inference mode, unless ``temporal_ensemble_coeff`` is set).
         progress: Show a tqdm progress bar.
     """
 
@@ -59,6 +62,7 @@ class EvalConfig:
     video_format: str = "mp4"
     out: str | None = None
     temporal_ensemble_coeff: float | None = None
+    n_action_steps: int | None = None
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -70,6 +74,10 @@ class EvalConfig:
             raise ValueError(f"episodes must be positive; got {self.episodes}")
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1; got {self.workers}")
+        if self.temporal_ensemble_coeff is not None and self.n_action_steps is not None:
+            raise ValueError("give temporal_ensemble_coeff (ensembling) or n_action_steps (chunk queue), not both")
+        if self.n_action_steps is not None and self.n_action_steps <= 0:
+            raise ValueError(f"n_action_steps must be positive; got {self.n_action_steps}")
         if self.video_format not in ("mp4", "gif"):
             raise ValueError(f"video_format must be 'mp4' or 'gif'; got {self.video_format!r}")
 
@@ -124,13 +132,14 @@ def rollout(policy, task: str, seed: int, film: bool = False) -> dict[str, Any]:
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(ckpt: str, coeff: float | None, threads: int) -> None:
+def _init_worker(ckpt: str, inference: tuple[float | None, int | None], threads: int) -> None:
     from .train import load_policy
 
     torch.set_num_threads(threads)
     policy = load_policy(ckpt)
-    if coeff is not None:
-        policy.set_inference(coeff)
+    coeff, n_action_steps = inference
+    if coeff is not None or n_action_steps is not None:
+        policy.set_inference(coeff, n_action_steps)
     _WORKER["policy"] = policy
 
 
@@ -197,7 +206,7 @@ def _rollouts(cfg: EvalConfig, seeds: list[int], films: set[int], log: _RolloutL
     fresh: dict[int, dict[str, Any]] = {}
     try:
         if cfg.workers == 1 or len(todo) <= 1:
-            _init_worker(cfg.ckpt, cfg.temporal_ensemble_coeff, threads)
+            _init_worker(cfg.ckpt, (cfg.temporal_ensemble_coeff, cfg.n_action_steps), threads)
             results = (_run(cfg.task, s, s in films) for s in todo)
             for ep in results:
                 fresh[ep["seed"]] = ep
@@ -206,8 +215,9 @@ def _rollouts(cfg: EvalConfig, seeds: list[int], films: set[int], log: _RolloutL
         else:
             import multiprocessing as mp
 
+            inference = (cfg.temporal_ensemble_coeff, cfg.n_action_steps)
             with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                     initargs=(cfg.ckpt, cfg.temporal_ensemble_coeff, threads)) as pool:
+                                     initargs=(cfg.ckpt, inference, threads)) as pool:
                 for ep in pool.map(_run, [cfg.task] * len(todo), todo, [s in films for s in todo]):
                     fresh[ep["seed"]] = ep
                     log.add(ep)
@@ -261,11 +271,14 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     from .train import load_policy
 
     task = make_task(cfg.task)
-    load_policy(cfg.ckpt)  # a missing, unsafe or damaged checkpoint fails here, before any worker starts
+    policy = load_policy(cfg.ckpt)  # a missing, unsafe or damaged checkpoint fails here, before any worker starts
+    if cfg.n_action_steps is not None and cfg.n_action_steps > policy.config.chunk_size:
+        raise ValueError(f"n_action_steps={cfg.n_action_steps} exceeds the policy's chunk_size "
+                         f"{policy.config.chunk_size}")
     t0 = time.perf_counter()
     out = Path(cfg.out) if cfg.out else Path(cfg.ckpt).parent / f"eval_{cfg.task}_{cfg.seed}.json"
     key = {"checkpoint_sha256": _digest(cfg.ckpt), "task": cfg.task,
-           "temporal_ensemble_coeff": cfg.temporal_ensemble_coeff}
+           "temporal_ensemble_coeff": cfg.temporal_ensemble_coeff, "n_action_steps": cfg.n_action_steps}
     log = _RolloutLog(out.with_name(f".{out.name}.rollouts.jsonl"), key)
     seeds = [cfg.seed + i for i in range(cfg.episodes)]
     films = set(seeds[: cfg.videos]) if cfg.video_dir else set()

@@ -213,7 +213,8 @@ def build_backbone(config: FEWTConfig) -> nn.Module:
 
     attn_cls = {"ema": EMA, "fe_ema": FEEMA}.get(config.backbone_attn)
     norm = config.resolved_backbone_norm
-    kwargs: dict = dict(pretrained=config.pretrained_backbone, num_classes=0, global_pool="")
+    kwargs: dict = dict(pretrained=config.pretrained_backbone, num_classes=0, global_pool="",
+                        output_stride=config.backbone_output_stride)
     if norm == "groupnorm":
         kwargs["norm_layer"] = group_norm
     if attn_cls is not None and config.backbone_attn_placement == "blocks":

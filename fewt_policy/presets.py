@@ -57,7 +57,8 @@ class Scale:
 # `cpu` trains from scratch on a 2-core CPU in about an hour (measured in docs/results.md):
 # 120x160 images (ResNet18 layer4 gives 4x5 tokens per camera), width 128, 2+2 encoder layers,
 # a 20x larger learning rate with warm-up and cosine decay, random-shift augmentation, bf16
-# autocast (AMX), and ACT's temporal ensembling at evaluation.
+# autocast (AMX), and the chunk queue (100 actions per query) at evaluation: ACT's temporal
+# ensembling took the same checkpoint from 8/10 to 1/10 successes (docs/results.md).
 SCALES: dict[str, Scale] = {
     "full": Scale(policy={}, steps=10_000, description="ACT's settings: 480x640, width 512, 10k steps"),
     "cpu": Scale(
@@ -74,7 +75,6 @@ SCALES: dict[str, Scale] = {
             lr_warmup_steps=500,
             grad_clip_norm=10.0,
             augment_shift=4,
-            temporal_ensemble_coeff=0.01,
         ),
         steps=12_000,
         bf16=True,
