@@ -157,7 +157,7 @@ def record(cfg: RecordConfig) -> RecordSummary:
     t0 = time.perf_counter()
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    for stale in out.glob(".seed_*.hdf5*"):  # staging files of an interrupted run
+    for stale in out.glob(".*seed_*.hdf5*"):  # staging files (and their write temporaries) of an interrupted run
         stale.unlink()
     task = make_task(cfg.task)
     kept = _existing(cfg)
@@ -197,7 +197,7 @@ def record(cfg: RecordConfig) -> RecordSummary:
                     f.cancel()
     finally:
         bar.close()
-        for stale in out.glob(".seed_*.hdf5*"):
+        for stale in out.glob(".*seed_*.hdf5*"):
             stale.unlink()
     if missing:
         raise RuntimeError(
