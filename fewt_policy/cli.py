@@ -26,6 +26,13 @@ class UsageError(ValueError):
     """A command-line value that cannot work (exit code 2); raised before anything starts."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors, ``fewt <command>: error: ...`` (exit 2), like the rest of the CLI."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _checked(build):
     """Build a config, turning its validation error into a :class:`UsageError`."""
     try:
@@ -190,9 +197,9 @@ def _cmd_quickstart(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``fewt``."""
-    parser = argparse.ArgumentParser(prog="fewt", description="FEWT / freqattn command line")
+    parser = _Parser(prog="fewt", description="FEWT / freqattn command line")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("blocks", help="params, FLOPs and CPU latency of each block inside a timm ResNet18")
     p.add_argument("--image-size", type=parse_size, default=(120, 160), help="HxW (default 120x160)")

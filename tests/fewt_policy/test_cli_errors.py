@@ -96,3 +96,25 @@ def test_missing_and_corrupt_checkpoints(tmp_path, bad_checkpoints):
     assert_one_line_error(res, "eval", 1, "does not exist")
     res = fewt("eval", "--ckpt", str(root / "corrupt.safetensors"), "--task", "transfer_cube")
     assert_one_line_error(res, "eval", 1, "cannot be read")
+
+
+def test_other_commands_fail_in_one_line(tmp_path, bad_checkpoints):
+    res = fewt("blocks", "--image-size", "0x0")
+    assert_one_line_error(res, "blocks", 2, "image size must be positive")
+    res = fewt("video", str(tmp_path / "missing.hdf5"), str(tmp_path / "v.mp4"))
+    assert_one_line_error(res, "video", 1, "missing.hdf5")
+    res = fewt("quickstart", "--budget-minutes", "-1", "--out", str(tmp_path / "qs"))
+    assert_one_line_error(res, "quickstart", 2, "budget_minutes")
+    assert not (tmp_path / "qs").exists()
+    res = fewt("plots", "--runs", str(tmp_path / "no_run"), "--out", str(tmp_path))
+    assert_one_line_error(res, "plots", 1, "no_run")
+    res = fewt("train", "--preset", "actt", "--data", str(tmp_path))
+    assert_one_line_error(res, "train", 2, "actt")
+    root, marker = bad_checkpoints
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "last.pt").write_bytes((root / "evil.pt").read_bytes())
+    data = write_episodes(tmp_path / "d", n=2)
+    res = fewt("train", "--data", str(data), "--out", str(run), "--steps", "1", "--resume")
+    assert_one_line_error(res, "train", 1, "arbitrary Python objects")
+    assert not marker.exists()
