@@ -161,8 +161,20 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
+    if _looks_like_safetensors(path):
+        return _load_safetensors(path)
     with open(path, "rb") as f:
         head = f.read(2)
     if head == _MAGIC_ZIP or head[:1] == b"\x80":  # torch.save's zip container, or a raw pickle
         return _load_legacy(path)
-    return _load_safetensors(path)
+    return _load_safetensors(path)  # neither: let safetensors name what is wrong
+
+
+def _looks_like_safetensors(path: Path) -> bool:
+    """A safetensors file starts with its JSON header's length (8 bytes, little-endian), then ``{``."""
+    with open(path, "rb") as f:
+        head = f.read(9)
+    if len(head) < 9:
+        return False
+    n = int.from_bytes(head[:8], "little")
+    return head[8:9] == b"{" and 0 < n <= path.stat().st_size - 8

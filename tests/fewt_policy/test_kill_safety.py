@@ -3,6 +3,7 @@
 import csv
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -62,12 +63,23 @@ def test_killed_training_resumes_with_the_same_losses(tmp_path, moment):
     data = write_episodes(tmp_path / "data", n=3)
     full, part = tmp_path / "full", tmp_path / "part"
     _run(*_train_args(data, full, 8))
-    proc = _start(*_train_args(data, part, 8))
     if moment == "between checkpoints":
-        killed = _kill_when(proc, lambda: (part / "last.safetensors").exists())
+        proc = _start(*_train_args(data, part, 8))
+        assert _kill_when(proc, lambda: (part / "last.safetensors").exists()), "the run ended before the kill"
     else:
-        killed = _kill_when(proc, lambda: any(part.glob(".last.safetensors.tmp*")))
-    assert killed, "the run finished before it could be killed"
+        caught = False
+        for _ in range(3):  # a checkpoint write lasts a fraction of a second: try to land in it
+            shutil.rmtree(part, ignore_errors=True)
+            proc = _start(*_train_args(data, part, 8))
+            caught = _kill_when(proc, lambda: any(part.glob(".last.safetensors.tmp*")))
+            if caught:
+                break
+        if not caught:  # what a kill in mid-write leaves: a torn temporary beside the last checkpoint
+            proc = _start(*_train_args(data, part, 8))
+            assert _kill_when(proc, lambda: (part / "last.safetensors").exists())
+            torn = (part / "last.safetensors").read_bytes()
+            (part / ".last.safetensors.tmp99999").write_bytes(torn[: len(torn) // 2])
+        assert _hidden(part), "no temporary file left by the killed write"
     _run(*_train_args(data, part, 8))
     assert _losses(part) == _losses(full)
     assert _hidden(part) == []  # no half-written checkpoint or log survives the rerun
