@@ -36,7 +36,7 @@ def test_micro_quickstart_report_and_resume(tmp_path):
         assert result["episodes"] == p.eval_episodes and result["seeds"] == [10_000, 10_001][: p.eval_episodes]
         assert f"| {preset} |" in md
     assert res["train_act"]["step"] == res["train_fewt"]["step"] == p.steps
-    assert "temporal ensembling" in md and "120x160" in md
+    assert "chunks of 100" in md and "120x160" in md  # the cpu recipe's inference and resolution
 
     t0 = time.perf_counter()
     quickstart(cfg)  # everything is done: every stage is skipped
