@@ -132,11 +132,12 @@ def rollout(policy, task: str, seed: int, film: bool = False) -> dict[str, Any]:
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(ckpt: str, inference: tuple[float | None, int | None], threads: int) -> None:
+def _init_worker(ckpt: str, inference: tuple[float | None, int | None], threads: int, policy=None) -> None:
+    """Load the policy (unless the caller already did) and set its inference mode."""
     from .train import load_policy
 
     torch.set_num_threads(threads)
-    policy = load_policy(ckpt)
+    policy = load_policy(ckpt) if policy is None else policy
     coeff, n_action_steps = inference
     if coeff is not None or n_action_steps is not None:
         policy.set_inference(coeff, n_action_steps)
@@ -195,7 +196,8 @@ def _digest(path: str) -> str:
     return h.hexdigest()
 
 
-def _rollouts(cfg: EvalConfig, seeds: list[int], films: set[int], log: _RolloutLog) -> list[dict[str, Any]]:
+def _rollouts(cfg: EvalConfig, seeds: list[int], films: set[int], log: _RolloutLog,
+              policy) -> list[dict[str, Any]]:
     """Every rollout of ``seeds``: from the log when done before (unless filmed), else run and logged."""
     from tqdm import tqdm
 
@@ -206,7 +208,7 @@ def _rollouts(cfg: EvalConfig, seeds: list[int], films: set[int], log: _RolloutL
     fresh: dict[int, dict[str, Any]] = {}
     try:
         if cfg.workers == 1 or len(todo) <= 1:
-            _init_worker(cfg.ckpt, (cfg.temporal_ensemble_coeff, cfg.n_action_steps), threads)
+            _init_worker(cfg.ckpt, (cfg.temporal_ensemble_coeff, cfg.n_action_steps), threads, policy)
             results = (_run(cfg.task, s, s in films) for s in todo)
             for ep in results:
                 fresh[ep["seed"]] = ep
@@ -282,7 +284,7 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     log = _RolloutLog(out.with_name(f".{out.name}.rollouts.jsonl"), key)
     seeds = [cfg.seed + i for i in range(cfg.episodes)]
     films = set(seeds[: cfg.videos]) if cfg.video_dir else set()
-    episodes = _rollouts(cfg, seeds, films, log)
+    episodes = _rollouts(cfg, seeds, films, log, policy)
     videos = _write_videos(cfg, episodes) if cfg.video_dir else []
     for ep in episodes:
         ep.pop("frames", None)

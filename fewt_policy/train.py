@@ -204,7 +204,7 @@ class _Logger:
     def __init__(self, out: Path, tensorboard: bool, resume_step: int) -> None:
         self.path = out / "metrics.csv"
         self.fields: list[str] | None = None
-        if resume_step and self.path.exists():
+        if self.path.exists():  # a fresh start (step 0) drops rows of a run killed before its first checkpoint
             self._truncate_after(resume_step)
         self.writer = None
         if tensorboard:
