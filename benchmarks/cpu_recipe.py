@@ -55,21 +55,10 @@ def _write_json(path: Path, obj: dict) -> None:
 
 
 def recipe_id(training_only: bool = False) -> str:
-    """A short digest of the ``cpu`` scale (policy overrides, steps, precision): names a study.
-
-    With ``training_only`` the inference settings are left out: recipes that train alike share
-    their training runs (``runs/<id>/``) and differ only in their results.
-    """
-    import hashlib
-
+    """The ``cpu`` recipe's digest (``Scale.digest``): names the study's results and runs."""
     from fewt_policy import SCALES
-    from fewt_policy.train import INFERENCE_FIELDS
 
-    scale = SCALES["cpu"]
-    policy = {k: v for k, v in scale.policy.items() if not (training_only and k in INFERENCE_FIELDS)}
-    text = json.dumps({"policy": policy, "steps": scale.steps, "bf16": scale.bf16,
-                       "channels_last": scale.channels_last}, sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:8]
+    return SCALES["cpu"].digest(training_only)
 
 
 def ensure_data(data: Path, image_size, workers: int) -> None:

@@ -1,7 +1,8 @@
 """fewt_policy: ACT's CVAE transformer and FEWT, built from freqattn blocks."""
 
 from .configuration_fewt import FEWTConfig
-from .modeling_fewt import FEWT, FEWTPolicy, TemporalEnsembler
+from .modeling_fewt import FEWT, FEWTPolicy, InferenceGraph, TemporalEnsembler
 from .presets import PRESETS, SCALES, make_config, make_policy
 
-__all__ = ["FEWT", "FEWTConfig", "FEWTPolicy", "PRESETS", "SCALES", "TemporalEnsembler", "make_config", "make_policy"]
+__all__ = ["FEWT", "FEWTConfig", "FEWTPolicy", "InferenceGraph", "PRESETS", "SCALES", "TemporalEnsembler",
+           "make_config", "make_policy"]

@@ -10,12 +10,15 @@ Subcommands:
     gradcam Grad-CAM panel of one or two checkpoints on a recorded frame (Fig. 3).
     plots   Alpha over training (Fig. 6), training curves, success-rate distributions (Fig. 8).
     quickstart  Record, train ACT and FEWT, evaluate both and write a report (``make demo``).
+    export  Export a checkpoint's inference graph to ONNX and check it with onnxruntime.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
+import re
 import sys
 from collections.abc import Sequence
 
@@ -26,8 +29,23 @@ class UsageError(ValueError):
     """A command-line value that cannot work (exit code 2); raised before anything starts."""
 
 
+class _Help(argparse.HelpFormatter):
+    """Shows an option's default when it has one (not for required options, flags or None)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if action.required or action.default in (None, False, argparse.SUPPRESS) or "default" in text:
+            return text
+        return f"{text} (default: %(default)s)".strip()
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors, ``fewt <command>: error: ...`` (exit 2), like the rest of the CLI."""
+    """argparse with one-line errors, ``fewt <command>: error: ...`` (exit 2), like the rest of the CLI,
+    and every default shown in ``--help``."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("formatter_class", _Help)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
@@ -39,6 +57,37 @@ def _checked(build):
         return build()
     except ValueError as err:
         raise UsageError(str(err)) from err
+
+
+def _options(p: argparse.ArgumentParser, config_cls: type, **specs: dict) -> None:
+    """One option per field of the config dataclass ``config_cls``, its default taken from the dataclass.
+
+    ``specs`` maps a field name to ``add_argument`` keywords (``flags`` renames the option, which is
+    ``--field-name`` otherwise); the destination is the field's name, so :func:`_config` can build the
+    config from the parsed namespace. A field without a default is a required option. The config
+    dataclasses are thus the only owner of every default.
+    """
+    fields = {f.name: f for f in dataclasses.fields(config_cls)}
+    docs = dict(re.findall(r"^\s{8}(\w+): (.+)$", config_cls.__doc__ or "", flags=re.M))  # Google-style Args
+    for name, spec in specs.items():
+        f = fields[name]  # a KeyError here is a typo in this file
+        spec = dict(spec)
+        spec.setdefault("help", docs.get(name, "").replace("%", "%%").replace("``", ""))
+        flags = spec.pop("flags", None) or ["--" + name.replace("_", "-")]
+        if f.default is not dataclasses.MISSING:
+            spec.setdefault("default", f.default)
+        elif f.default_factory is not dataclasses.MISSING:
+            spec.setdefault("default", f.default_factory())
+        else:
+            spec.setdefault("required", True)
+        p.add_argument(*flags, dest=name, **spec)
+
+
+def _config(config_cls: type, args: argparse.Namespace, **extra):
+    """``config_cls`` from the parsed options that name its fields (lists become tuples), validated."""
+    names = {f.name for f in dataclasses.fields(config_cls)}
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in vars(args).items() if k in names}
+    return _checked(lambda: config_cls(**values, **extra))
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -88,13 +137,7 @@ def parse_override(text: str) -> tuple[str, object]:
 def _cmd_train(args: argparse.Namespace) -> int:
     from .train import TrainConfig, train
 
-    cfg = _checked(lambda: TrainConfig(
-        data=args.data, preset=args.preset, scale=args.scale, steps=args.steps, out=args.out, seed=args.seed,
-        batch_size=args.batch_size, val_every=args.val_every, save_every=args.save_every, keep_every=args.keep_every,
-        log_every=args.log_every, num_workers=args.workers, bf16=args.bf16, channels_last=args.channels_last,
-        compile=args.compile, device=args.device, resume=args.resume,
-        overrides=dict(args.set or []),
-    ))
+    cfg = _config(TrainConfig, args, overrides=dict(args.set or []))
     _checked(cfg.policy_config)  # an unknown or invalid --set fails here, before anything starts
     summary = train(cfg)
     logging.getLogger("fewt").info("done: %s", summary)
@@ -104,12 +147,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _cmd_record(args: argparse.Namespace) -> int:
     from sim_tasks.recording import RecordConfig, record, write_video
 
-    cfg = _checked(lambda: RecordConfig(
-        task=args.task, episodes=args.episodes, out=args.out, cameras=tuple(args.cameras), image_size=args.size,
-        workers=args.workers, compression=None if args.compression == "none" else args.compression, seed=args.seed))
+    cfg = _config(RecordConfig, args)
     summary = record(cfg)
     print(summary.format())
-    if args.video:
+    if args.write_video:
         path = write_video(f"{args.out}/episode_0.hdf5", f"{args.out}/episode_0.mp4")
         print(f"video: {path}")
     return 0
@@ -125,13 +166,21 @@ def _cmd_video(args: argparse.Namespace) -> int:
 def _cmd_eval(args: argparse.Namespace) -> int:
     from .evaluate import EvalConfig, evaluate, format_result
 
-    cfg = _checked(lambda: EvalConfig(ckpt=args.ckpt, task=args.task, episodes=args.episodes, seed=args.seed,
-                                      workers=args.workers, video_dir=args.video, out=args.out,
-                                      temporal_ensemble_coeff=args.temporal_ensemble,
-                                      n_action_steps=args.chunk_queue))
+    cfg = _config(EvalConfig, args)
     result = evaluate(cfg)
     print(format_result(result))
     print(f"result: {result['path']}")
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from .export import ExportConfig, export
+
+    cfg = _config(ExportConfig, args)
+    result = export(cfg)
+    diff = f"; onnxruntime max |diff| vs torch {result['max_abs_diff']:.2g}" if "max_abs_diff" in result else ""
+    print(f"{result['path']}: inputs {', '.join(result['inputs'])} -> actions (B, {result['chunk'][0]}, "
+          f"{result['chunk'][1]}){diff}")
     return 0
 
 
@@ -188,19 +237,13 @@ def _cmd_plots(args: argparse.Namespace) -> int:
 def _cmd_quickstart(args: argparse.Namespace) -> int:
     from .quickstart import QuickstartConfig, quickstart
 
-    cfg = _checked(lambda: QuickstartConfig(task=args.task, budget_minutes=args.budget_minutes, out=args.out,
-                                            seed=args.seed, workers=args.workers, presets=args.presets))
+    cfg = _config(QuickstartConfig, args)
     res = quickstart(cfg)
     print(f"report: {res['report']['markdown']} and {res['report']['html']}")
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``fewt``."""
-    parser = _Parser(prog="fewt", description="FEWT / freqattn command line")
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
+def _add_blocks(sub) -> None:
     p = sub.add_parser("blocks", help="params, FLOPs and CPU latency of each block inside a timm ResNet18")
     p.add_argument("--image-size", type=parse_size, default=(120, 160), help="HxW (default 120x160)")
     p.add_argument("--batch-size", type=int, default=1)
@@ -208,45 +251,44 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch default)")
     p.set_defaults(func=_cmd_blocks)
 
+
+def _add_train(sub) -> None:
     from .presets import PRESETS, SCALES
+    from .train import TrainConfig
 
     p = sub.add_parser("train", help="train a preset on ACT-layout HDF5 episodes")
-    p.add_argument("--preset", default="fewt", choices=sorted(PRESETS))
-    p.add_argument("--scale", default="full", choices=sorted(SCALES),
-                   help="; ".join(f"{k}: {v.description}" for k, v in SCALES.items()))
-    p.add_argument("--data", required=True, help="directory of episode_*.hdf5")
-    p.add_argument("--steps", type=int, default=None, help="gradient steps (default: the scale's recipe)")
-    p.add_argument("--out", default="runs/train")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--batch-size", type=int, default=None)
-    p.add_argument("--val-every", type=int, default=500)
-    p.add_argument("--save-every", type=int, default=500)
-    p.add_argument("--keep-every", type=int, default=None, help="also keep OUT/step_<n>.safetensors every N steps")
-    p.add_argument("--log-every", type=int, default=10)
-    p.add_argument("--workers", type=int, default=0, help="DataLoader workers")
-    p.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None,
-                   help="bfloat16 autocast (default: the scale's recipe)")
-    p.add_argument("--channels-last", action=argparse.BooleanOptionalAction, default=None,
-                   help="NHWC backbone (default: the scale's recipe)")
-    p.add_argument("--compile", action="store_true", help="torch.compile the network")
-    p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
-    p.add_argument("--resume", action="store_true", help="continue from OUT/last.safetensors (or a legacy last.pt)")
+    recipe = "; ".join(f"{k}: {v.description}" for k, v in SCALES.items())
+    _options(p, TrainConfig,
+             data=dict(help="directory of episode_*.hdf5"), preset=dict(choices=sorted(PRESETS)),
+             scale=dict(choices=sorted(SCALES), help=recipe),
+             steps=dict(type=int, help="gradient steps (default: the scale's recipe)"), out={}, seed=dict(type=int),
+             batch_size=dict(type=int), val_every=dict(type=int), save_every=dict(type=int),
+             keep_every=dict(type=int, help="also keep OUT/step_<n>.safetensors every N steps"),
+             log_every=dict(type=int), num_workers=dict(flags=["--workers"], type=int, help="DataLoader workers"),
+             bf16=dict(action=argparse.BooleanOptionalAction, help="bfloat16 autocast (default: the scale's recipe)"),
+             channels_last=dict(action=argparse.BooleanOptionalAction, help="NHWC backbone (default: the recipe's)"),
+             compile=dict(action="store_true", help="torch.compile the network"),
+             device=dict(choices=["auto", "cpu", "cuda"]),
+             resume=dict(action="store_true", help="continue from OUT/last.safetensors (or a legacy last.pt)"))
     p.add_argument("--set", type=parse_override, action="append", metavar="KEY=VALUE",
                    help="override a policy config field (JSON value), repeatable")
     p.set_defaults(func=_cmd_train)
 
+
+def _add_record(sub) -> None:
+    from sim_tasks.recording import RecordConfig
+
     p = sub.add_parser("record", help="record scripted demonstrations of a sim task")
-    p.add_argument("--task", required=True)
-    p.add_argument("--episodes", type=int, default=50)
-    p.add_argument("--out", required=True)
-    p.add_argument("--cameras", nargs="+", default=["top"])
-    p.add_argument("--size", type=parse_size, default=(480, 640), help="HxW (default 480x640)")
-    p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--compression", choices=["gzip", "lzf", "none"], default="none")
-    p.add_argument("--seed", type=int, default=0, help="first seed to try")
-    p.add_argument("--video", action="store_true", help="also write OUT/episode_0.mp4")
+    _options(p, RecordConfig, task={}, episodes=dict(type=int), out={}, cameras=dict(nargs="+"),
+             image_size=dict(flags=["--size", "--image-size"], type=parse_size, help="HxW"),
+             workers=dict(type=int), compression=dict(type=lambda t: None if t == "none" else t,
+                                                       help="gzip, lzf or none"),
+             seed=dict(type=int, help="first seed to try"))
+    p.add_argument("--video", dest="write_video", action="store_true", help="also write OUT/episode_0.mp4")
     p.set_defaults(func=_cmd_record)
 
+
+def _add_video(sub) -> None:
     p = sub.add_parser("video", help="write an mp4 or gif of a recorded episode")
     p.add_argument("episode", help="path of an episode_*.hdf5")
     p.add_argument("out", help="output .mp4 or .gif")
@@ -254,19 +296,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stride", type=int, default=1, help="keep every n-th frame")
     p.set_defaults(func=_cmd_video)
 
+
+def _add_eval(sub) -> None:
+    from .evaluate import EvalConfig
+
     p = sub.add_parser("eval", help="roll out a checkpoint in a sim task")
-    p.add_argument("--ckpt", required=True)
-    p.add_argument("--task", required=True)
-    p.add_argument("--episodes", type=int, default=50)
-    p.add_argument("--seed", type=int, default=1000)
-    p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--video", default=None, metavar="DIR", help="write an mp4 of the first rollout here")
-    p.add_argument("--out", default=None, help="JSON result path")
-    p.add_argument("--temporal-ensemble", type=float, default=None, metavar="K",
-                   help="temporal ensembling with weights exp(-K i) (ACT: 0.01)")
-    p.add_argument("--chunk-queue", type=int, default=None, metavar="N",
-                   help="chunk queue: execute N actions of each predicted chunk (ACT without ensembling: 100)")
+    _options(p, EvalConfig, ckpt={}, task=dict(required=True), episodes=dict(type=int), seed=dict(type=int),
+             workers=dict(type=int),
+             video_dir=dict(flags=["--video"], metavar="DIR", help="write an mp4 of the first rollout here"),
+             out=dict(help="JSON result path"),
+             temporal_ensemble_coeff=dict(flags=["--temporal-ensemble"], type=float, metavar="K",
+                                          help="temporal ensembling with weights exp(-K i) (ACT: 0.01)"),
+             n_action_steps=dict(flags=["--chunk-queue"], type=int, metavar="N",
+                                 help="chunk queue: execute N actions of each chunk (ACT without ensembling: 100)"))
     p.set_defaults(func=_cmd_eval)
+
+
+def _add_export(sub) -> None:
+    from .export import ExportConfig
+
+    p = sub.add_parser("export", help="export a checkpoint's inference graph (z = 0, normalisation inside) to ONNX")
+    _options(p, ExportConfig, ckpt={}, out=dict(help="the .onnx file"), opset=dict(type=int),
+             tolerance=dict(type=float, help="largest onnxruntime-vs-torch difference accepted"),
+             check=dict(action=argparse.BooleanOptionalAction, help="compare onnxruntime with PyTorch"))
+    p.set_defaults(func=_cmd_export)
+
+
+def _add_flops(sub) -> None:
+    from .presets import SCALES
 
     p = sub.add_parser("flops", help="parameters and FLOPs per preset (Table I)")
     p.add_argument("--presets", nargs="+", default=["act", "ema_act", "fe_ema_act", "ts_dwt_act", "fewt"])
@@ -275,6 +332,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="directory for flops.md / flops.csv / flops_by_module.csv")
     p.set_defaults(func=_cmd_flops)
 
+
+def _add_gradcam(sub) -> None:
     p = sub.add_parser("gradcam", help="Grad-CAM panel of checkpoints on a recorded frame (Fig. 3)")
     p.add_argument("--ckpt", nargs="+", required=True, help="one or two checkpoints (e.g. ACT and FEWT)")
     p.add_argument("--names", nargs="+", default=None)
@@ -286,20 +345,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="gradcam.png")
     p.set_defaults(func=_cmd_gradcam)
 
+
+def _add_plots(sub) -> None:
     p = sub.add_parser("plots", help="training curves, alpha (Fig. 6) and success-rate distributions (Fig. 8)")
     p.add_argument("--runs", nargs="*", help="run directories, optionally LABEL=DIR")
     p.add_argument("--evals", nargs="*", help="LABEL=eval.json, repeatable per label")
     p.add_argument("--out", default=".")
     p.set_defaults(func=_cmd_plots)
 
+
+def _add_quickstart(sub) -> None:
+    from .quickstart import QuickstartConfig
+
     p = sub.add_parser("quickstart", help="FEWT end to end on a CPU: record, train, evaluate, report")
-    p.add_argument("--task", default="transfer_cube")
-    p.add_argument("--budget-minutes", type=float, default=30.0)
-    p.add_argument("--out", default="runs/quickstart")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--presets", nargs="+", default=None, help="policies to train (default: what the budget fits)")
+    _options(p, QuickstartConfig, task={}, budget_minutes=dict(type=float), out={}, seed=dict(type=int),
+             workers=dict(type=int),
+             presets=dict(nargs="+", help="policies to train (default: what the budget fits)"))
     p.set_defaults(func=_cmd_quickstart)
+
+
+_COMMANDS = (_add_blocks, _add_train, _add_record, _add_video, _add_eval, _add_export, _add_flops, _add_gradcam,
+             _add_plots, _add_quickstart)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``fewt``: one builder per command; config-backed options take their defaults
+    from the config dataclasses (:func:`_options`)."""
+    parser = _Parser(prog="fewt", description="FEWT / freqattn command line")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for add in _COMMANDS:
+        add(sub)
     return parser
 
 

@@ -14,6 +14,11 @@ BACKBONE_NORMS = ("auto", "frozen_batchnorm", "batchnorm", "groupnorm")
 LR_SCHEDULES = ("constant", "cosine")
 
 
+# Fields that choose how a trained network is rolled out, not what is trained: a run resumed or a
+# checkpoint evaluated with other values is the same training run.
+INFERENCE_FIELDS = ("n_action_steps", "temporal_ensemble_coeff")
+
+
 @dataclass(frozen=True)
 class FEWTConfig:
     """Every setting of the policy network, its loss, optimiser and inference.

@@ -44,6 +44,7 @@ logger = logging.getLogger(__name__)
 __all__ = [
     "FEWT",
     "FEWTPolicy",
+    "InferenceGraph",
     "SinePositionEmbedding2d",
     "TemporalEnsembler",
     "build_backbone",
@@ -595,3 +596,28 @@ class FEWTPolicy(nn.Module):
             {"params": rest, "lr": self.config.lr},
             {"params": backbone, "lr": self.config.lr_backbone},
         ]
+
+
+class InferenceGraph(nn.Module):
+    """A policy's inference path with z = 0 as a plain ``forward(qpos, images[, imu]) -> (B, K, A)``.
+
+    The one wrapper behind ONNX export (``raw=True``), FLOP counting and CAMs (``raw=False``).
+
+    Args:
+        policy: The policy; its weights and normalisation buffers are shared, not copied.
+        raw: ``True``: inputs in environment units (qpos and IMU as recorded, images in [0, 1]) and the
+            chunk denormalised, the graph a robot runs. ``False``: normalised inputs and outputs, the
+            network alone (what Table I counts).
+    """
+
+    def __init__(self, policy: FEWTPolicy, raw: bool = True) -> None:
+        super().__init__()
+        self.policy, self.raw = policy, raw
+
+    def forward(self, qpos: torch.Tensor, images: torch.Tensor, imu: torch.Tensor | None = None) -> torch.Tensor:
+        """``(B, S), (B, N, 3, H, W)[, (B, imu_dim)] -> (B, K, A)``."""
+        if self.raw:
+            obs = {QPOS: qpos, IMAGES: images} | ({IMU: imu} if imu is not None else {})
+            qpos, images, imu = self.policy._prepare(obs)
+        pred, _ = self.policy.model(qpos, images, imu)
+        return pred * self.policy.actions_std + self.policy.actions_mean if self.raw else pred

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
-from .configuration_fewt import FEWTConfig
+from .configuration_fewt import INFERENCE_FIELDS, FEWTConfig
 from .modeling_fewt import FEWTPolicy
 
 __all__ = ["PRESETS", "SCALES", "Scale", "make_config", "make_policy"]
@@ -45,6 +47,17 @@ class Scale:
     bf16: bool = False
     channels_last: bool = False
     description: str = ""
+
+    def digest(self, training_only: bool = False) -> str:
+        """A short digest of the recipe (policy overrides, steps, precision) that names a study.
+
+        With ``training_only`` the inference settings are left out: recipes that train alike share
+        their training runs and differ only in their results.
+        """
+        policy = {k: v for k, v in self.policy.items() if not (training_only and k in INFERENCE_FIELDS)}
+        text = json.dumps({"policy": policy, "steps": self.steps, "bf16": self.bf16,
+                           "channels_last": self.channels_last}, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:8]
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "policy", MappingProxyType(dict(self.policy)))

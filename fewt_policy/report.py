@@ -36,7 +36,9 @@ def _benchmark_rows(missing: list[str]) -> str:
     """Final-checkpoint rows of ``benchmarks/cpu_recipe.py`` for presets the run did not train."""
     lines = []
     for preset in missing:
-        finals = sorted(BENCHMARK_RESULTS.glob(f"{preset}_seed*_step*.json"))
+        from .presets import SCALES
+
+        finals = sorted((BENCHMARK_RESULTS / SCALES["cpu"].digest()).glob(f"{preset}_seed*_step*.json"))
         if not finals:
             continue
         r = json.loads(finals[-1].read_text())
@@ -83,6 +85,24 @@ def _success_section(results: dict[str, dict]) -> tuple[str, str]:
     return table, ci_lines
 
 
+DEMO_GOAL = 0.6  # the demo's FEWT should succeed in at least 60% of at least 20 held-out rollouts
+
+
+def _verdict(results: dict[str, dict]) -> str:
+    """One paragraph: did FEWT reach the demo's goal, and where to read why not."""
+    if "fewt" not in results:
+        return ""
+    r = results["fewt"]
+    n, k = r["episodes"], round(r["success_rate"] * r["episodes"])
+    met = n >= 20 and r["success_rate"] >= DEMO_GOAL
+    text = (f"**Goal** (FEWT succeeds in at least {100 * DEMO_GOAL:.0f}% of at least 20 held-out rollouts): "
+            f"{'met' if met else 'not met'}, {k}/{n}.")
+    if not met:
+        text += (" What limits a 30-minute CPU run (training steps, resolution, the lift stage) and what the "
+                 "full-length recipe reaches are measured in docs/results.md.")
+    return text
+
+
 def _html(md: str) -> str:
     import markdown
 
@@ -93,33 +113,52 @@ def _html(md: str) -> str:
             "img{max-width:100%}</style></head><body>" + body + "</body></html>")
 
 
-def write_report(out: Path, task: str, presets: Sequence[str], image_size: tuple[int, int]) -> dict[str, Any]:
-    """Build the figures and tables of a finished quickstart in ``out`` and write the report."""
-    from .analysis.flops_table import format_cost_table, policy_costs
-    from .analysis.plots import alpha_history, plot_alpha, plot_training_curves
-    from .dataset import list_episodes
+def _load_run(out: Path, presets: list[str]) -> dict[str, Any]:
+    """What a finished quickstart left in ``out``: results, recording and training summaries, policies."""
     from .train import load_policy
 
-    out, presets = Path(out), list(presets)
-    fig = out / "figures"
-    results = {p: json.loads((out / f"eval_{p}.json").read_text()) for p in presets}
-    record = json.loads((out / "stages" / "record.json").read_text())
-    steps = {p: json.loads((out / "stages" / f"train_{p}.json").read_text())["step"] for p in presets}
-    policies = {p: load_policy(out / p / "last.safetensors") for p in presets}
-    train_cfg = policies[presets[0]].config
+    return {
+        "results": {p: json.loads((out / f"eval_{p}.json").read_text()) for p in presets},
+        "record": json.loads((out / "stages" / "record.json").read_text()),
+        "steps": {p: json.loads((out / "stages" / f"train_{p}.json").read_text())["step"] for p in presets},
+        "policies": {p: load_policy(out / p / "last.safetensors") for p in presets},
+    }
 
+
+def _figures(out: Path, run: dict[str, Any]) -> dict[str, Any]:
+    """Training curves, FE-EMA's alpha and the CAM panel, written under ``out/figures``."""
+    from .analysis.plots import alpha_history, plot_alpha, plot_training_curves
+    from .dataset import list_episodes
+
+    presets, fig = list(run["policies"]), out / "figures"
     curves = plot_training_curves({p: out / p for p in presets}, fig / "training_curves.png")
-    figures = [curves]
-    alpha_md = "(FE-EMA is not in the trained presets.)"
+    figs = {"curves": curves, "alpha_md": "(FE-EMA is not in the trained presets.)", "all": [curves]}
     alphas = {p: h for p in presets if (h := alpha_history(out / p))}
     if alphas:
-        figures.append(plot_alpha(alphas, fig / "alpha.png"))
-        alpha_md = f"![alpha]({_rel(figures[-1], out)})"
-    cam_note, cam = _cam_section(policies, list_episodes(out / "data")[0], 100, fig)
-    figures.append(cam)
+        figs["all"].append(plot_alpha(alphas, fig / "alpha.png"))
+        figs["alpha_md"] = f"![alpha]({_rel(figs['all'][-1], out)})"
+    figs["cam_note"], figs["cam"] = _cam_section(run["policies"], list_episodes(out / "data")[0], 100, fig)
+    figs["all"].append(figs["cam"])
+    return figs
+
+
+def _cost_tables(presets: list[str], image_size: tuple[int, int]) -> tuple[str, str]:
+    """Table I at the trained resolution (cpu scale) and at full scale."""
+    from .analysis.flops_table import format_cost_table, policy_costs
+
     cost_presets = sorted(set(presets) | {"act", "fewt"})
-    cpu_costs = format_cost_table(policy_costs(cost_presets, image_size, "cpu"), image_size)
-    full_costs = format_cost_table(policy_costs(cost_presets, (480, 640), "full"), (480, 640))
+    return (format_cost_table(policy_costs(cost_presets, image_size, "cpu"), image_size),
+            format_cost_table(policy_costs(cost_presets, (480, 640), "full"), (480, 640)))
+
+
+def write_report(out: Path, task: str, presets: Sequence[str], image_size: tuple[int, int]) -> dict[str, Any]:
+    """Build the figures and tables of a finished quickstart in ``out`` and write the report."""
+    out, presets = Path(out), list(presets)
+    run = _load_run(out, presets)
+    results, record, steps = run["results"], run["record"], run["steps"]
+    train_cfg = run["policies"][presets[0]].config
+    figs = _figures(out, run)
+    cpu_costs, full_costs = _cost_tables(presets, image_size)
     table, ci_lines = _success_section(results)
     benchmark = _benchmark_rows([p for p in ("act", "fewt") if p not in presets])
     gifs = "\n".join(f"![{p} rollout]({_rel(v, out)})" for p in presets for v in results[p]["videos"]
@@ -147,19 +186,21 @@ def write_report(out: Path, task: str, presets: Sequence[str], image_size: tuple
 
 {table}
 
+{_verdict(results)}
+
 ## Training curves
 
-![training curves]({_rel(curves, out)})
+![training curves]({_rel(figs['curves'], out)})
 
 ## FE-EMA alpha during training (Fig. 6)
 
-{alpha_md}
+{figs['alpha_md']}
 
 ## Grad-CAM (Fig. 3)
 
-{cam_note}
+{figs['cam_note']}
 
-![grad-cam]({_rel(cam, out)})
+![grad-cam]({_rel(figs['cam'], out)})
 
 ## Parameters and FLOPs (Table I)
 
@@ -182,4 +223,4 @@ Full scale:
     atomic_write_text(out / "report.md", md)
     atomic_write_text(out / "report.html", _html(md))
     return {"markdown": str(out / "report.md"), "html": str(out / "report.html"),
-            "figures": [str(f) for f in figures], "gifs": [v for r in results.values() for v in r["videos"]]}
+            "figures": [str(f) for f in figs["all"]], "gifs": [v for r in results.values() for v in r["videos"]]}

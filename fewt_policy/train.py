@@ -30,7 +30,7 @@ from freqattn import FEEMA
 from sim_tasks.atomic import atomic_write
 
 from .checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint, save_checkpoint
-from .configuration_fewt import FEWTConfig
+from .configuration_fewt import INFERENCE_FIELDS, FEWTConfig
 from .dataset import ChunkSampler, EpisodeDataset, compute_norm_stats, list_episodes, split_episodes
 from .modeling_fewt import FEWTPolicy
 from .presets import SCALES, make_config
@@ -139,7 +139,6 @@ def _set_rng_state(state: Mapping[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-INFERENCE_FIELDS = ("n_action_steps", "temporal_ensemble_coeff")
 
 
 def same_training_config(saved: Mapping[str, Any], config: FEWTConfig) -> bool:
@@ -283,133 +282,178 @@ def _validate(policy: FEWTPolicy, dataset: EpisodeDataset, cfg: TrainConfig, bat
     return float(np.mean(losses))
 
 
+def _device(cfg: TrainConfig, local_rank: int) -> torch.device:
+    if cfg.device == "auto":
+        return torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
+    return torch.device(f"cuda:{local_rank}" if cfg.device == "cuda" else "cpu")
+
+
+class _Trainer:
+    """One training run, in the order it happens: data, checkpoint to resume, policy, loop, summary."""
+
+    def __init__(self, cfg: TrainConfig) -> None:
+        self.cfg = cfg
+        self.rank, self.local_rank, self.world = _dist_info()
+        self.device = _device(cfg, self.local_rank)
+        if self.world > 1 and not dist.is_initialized():
+            dist.init_process_group(backend="nccl" if self.device.type == "cuda" else "gloo")
+        self.out = Path(cfg.out)
+        self.pcfg = cfg.policy_config()
+        self.batch_size = cfg.batch_size or self.pcfg.batch_size
+        self._open_data()
+        self.last_path, self.best_path = self.out / "last.safetensors", self.out / "best.safetensors"
+        self._build_policy(self._checkpoint_to_resume())
+        self.model = self._wrap()
+
+    def _open_data(self) -> None:
+        self.train_files, self.val_files = split_episodes(list_episodes(self.cfg.data), self.cfg.val_fraction,
+                                                          self.cfg.seed)
+        self.train_set = EpisodeDataset(self.train_files, self.pcfg)
+        self.val_set = EpisodeDataset(self.val_files, self.pcfg) if self.val_files else None
+        if self.rank == 0:  # only once the data is known to be usable
+            self.out.mkdir(parents=True, exist_ok=True)
+            for stale in self.out.glob(".*.tmp*"):  # a checkpoint or log half-written by a killed run
+                stale.unlink()
+
+    def _checkpoint_to_resume(self) -> dict[str, Any] | None:
+        self.resume_path = self.last_path if self.last_path.exists() else self.out / "last.pt"  # format 1: last.pt
+        if not (self.cfg.resume and self.resume_path.exists()):
+            return None
+        ckpt = load_checkpoint(self.resume_path)
+        if not same_training_config(ckpt["config"], self.pcfg):
+            raise CheckpointError(f"{self.resume_path}: was trained with another policy config; use a new --out")
+        return ckpt
+
+    def _build_policy(self, ckpt: dict[str, Any] | None) -> None:
+        cfg = self.cfg
+        torch.manual_seed(cfg.seed)
+        np.random.seed(cfg.seed)
+        random.seed(cfg.seed)
+        self.policy = FEWTPolicy(self.pcfg, stats=compute_norm_stats(self.train_files, self.pcfg.use_imu))
+        self.policy.to(self.device)
+        self.optimizer = self.policy.make_optimizer()
+        self.step, self.best_val, self.seconds_before = 0, math.inf, 0.0
+        if ckpt is not None:
+            self.policy.load_state_dict(ckpt["model"])
+            self.optimizer.load_state_dict(ckpt["optimizer"])
+            self.step, self.best_val = ckpt["step"], ckpt.get("best_val", math.inf)
+            self.seconds_before = ckpt.get("train_seconds", 0.0)
+            _set_rng_state(ckpt["rng"])
+            logger.info("resumed %s at step %d", self.resume_path, self.step)
+        self.start_step = self.step
+        if self.rank == 0:
+            text = json.dumps({"train": dataclasses.asdict(cfg), "policy": self.pcfg.to_dict()}, indent=2, default=str)
+            (self.out / "config.json").write_text(text)
+
+    def _wrap(self) -> torch.nn.Module:
+        policy, pcfg = self.policy, self.pcfg
+        if self.cfg.channels_last:  # parameters keep their names and shapes: checkpoints are unchanged
+            policy.model.backbone.to(memory_format=torch.channels_last)
+        if self.cfg.compile:
+            # In place, so state-dict keys (and checkpoints) stay those of the plain model; static shapes.
+            policy.model.compile(dynamic=False)
+        if self.world == 1:
+            return policy
+        unused = pcfg.decoder_layers_run < pcfg.n_decoder_layers
+        device_ids = [self.local_rank] if self.device.type == "cuda" else None
+        return torch.nn.parallel.DistributedDataParallel(policy, device_ids=device_ids, find_unused_parameters=unused)
+
+    def autocast(self):
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.bf16)
+
+    def _loader(self) -> DataLoader:
+        cfg = self.cfg
+        remaining = max(cfg.steps - self.start_step, 0)
+        sampler = ChunkSampler(self.train_set.lengths, self.batch_size, cfg.seed, self.start_step, self.rank,
+                               self.world, remaining)
+        # Note: the loader gets its own generator; otherwise creating its iterator draws from the global RNG
+        # and a resumed run would see other dropout masks and CVAE noise than an uninterrupted one.
+        return DataLoader(self.train_set, batch_size=self.batch_size, sampler=sampler, num_workers=cfg.num_workers,
+                          collate_fn=default_collate, generator=torch.Generator().manual_seed(cfg.seed))
+
+    def resume_state(self) -> dict[str, Any]:
+        """What every checkpoint carries so that a run can go on from it."""
+        return dict(step=self.step, optimizer=self.optimizer.state_dict(), rng=_rng_state(), best_val=self.best_val,
+                    train_config=dataclasses.asdict(self.cfg), train_seconds=self.seconds())
+
+    def seconds(self) -> float:
+        return self.seconds_before + time.perf_counter() - self.t0
+
+    def _optimise(self, batch: Mapping[str, torch.Tensor]) -> tuple[dict[str, float], float]:
+        """One gradient step on ``batch``; returns the loss terms and the gradient norm before clipping."""
+        with self.autocast():
+            loss, info = self.model(_to(batch, self.device))
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        max_norm = self.pcfg.grad_clip_norm if self.pcfg.grad_clip_norm is not None else float("inf")
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(self.params, max_norm))
+        factor = lr_factor(self.step, self.cfg.steps, self.pcfg)
+        for group, base_lr in zip(self.optimizer.param_groups, self.base_lrs):
+            group["lr"] = base_lr * factor
+        self.optimizer.step()
+        self.step += 1
+        return info, grad_norm
+
+    def _log(self, info: Mapping[str, float], grad_norm: float) -> None:
+        samples_per_s = (self.step - self.start_step) * self.batch_size * self.world / (time.perf_counter() - self.t0)
+        scalars = {"train/loss": info["loss"], "train/l1": info["l1"], "train/kl": info["kl"],
+                   "train/lr": self.optimizer.param_groups[0]["lr"], "train/grad_norm": grad_norm,
+                   "train/samples_per_s": samples_per_s}
+        scalars.update({f"alpha/{k}": v for k, v in alpha_values(self.policy).items()})
+        self.log.log(self.step, scalars)
+
+    def _after_step(self, info: Mapping[str, float], grad_norm: float) -> None:
+        """Scalars, validation (and the best checkpoint), the last and the kept checkpoints."""
+        cfg, step, final = self.cfg, self.step, self.step == self.cfg.steps
+        if self.log is not None and (step % cfg.log_every == 0 or final):
+            self._log(info, grad_norm)
+        if self.val_set is not None and (step % cfg.val_every == 0 or final):
+            val = _validate(self.policy, self.val_set, cfg, self.batch_size, self.device, self.autocast)
+            if self.log is not None:
+                self.log.log(step, {"val/loss": val})
+            if val < self.best_val:
+                self.best_val = val
+                if self.rank == 0:
+                    save_checkpoint(self.best_path, self.policy, val_loss=val, **self.resume_state())
+        if self.rank == 0 and (step % cfg.save_every == 0 or final):
+            save_checkpoint(self.last_path, self.policy, **self.resume_state())
+        if self.rank == 0 and cfg.keep_every and step % cfg.keep_every == 0:
+            save_checkpoint(self.out / f"step_{step:06d}.safetensors", self.policy, **self.resume_state())
+
+    def run(self) -> dict[str, Any]:
+        from tqdm import tqdm
+
+        cfg = self.cfg
+        loader = self._loader()
+        self.log = _Logger(self.out, cfg.tensorboard, self.start_step) if self.rank == 0 else None
+        self.params = [p for p in self.policy.parameters() if p.requires_grad]
+        self.base_lrs = [g["lr"] for g in self.policy.parameter_groups()]  # the schedule scales these (stateless)
+        self.policy.train()
+        self.t0 = time.perf_counter()
+        bar = tqdm(total=cfg.steps, initial=self.step, desc="Training", unit="step",
+                   disable=not cfg.progress or self.rank)
+        try:
+            for batch in loader:
+                info, grad_norm = self._optimise(batch)
+                bar.update(1)
+                bar.set_postfix(loss=f"{info['loss']:.3f}")
+                self._after_step(info, grad_norm)
+        finally:
+            bar.close()
+            if self.log is not None:
+                self.log.close()
+            self.train_set.close()
+            if self.val_set is not None:
+                self.val_set.close()
+        if self.val_set is None and self.rank == 0:  # no validation split: the last weights are the best we know
+            save_checkpoint(self.best_path, self.policy, step=self.step, val_loss=None)
+        if self.world > 1:
+            dist.barrier()
+        return {"step": self.step, "best_val": self.best_val, "last": str(self.last_path), "best": str(self.best_path),
+                "train_seconds": self.seconds(), "train_episodes": len(self.train_files),
+                "val_episodes": len(self.val_files)}
+
+
 def train(cfg: TrainConfig) -> dict[str, Any]:
     """Run (or resume) a training run; returns a summary (final step, best val loss, paths)."""
-    from tqdm import tqdm
-
-    rank, local_rank, world = _dist_info()
-    distributed = world > 1
-    if cfg.device == "auto":
-        device = torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
-    else:
-        device = torch.device(f"cuda:{local_rank}" if cfg.device == "cuda" else "cpu")
-    if distributed and not dist.is_initialized():
-        dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
-    out = Path(cfg.out)
-    pcfg = cfg.policy_config()
-    batch_size = cfg.batch_size or pcfg.batch_size
-    files = list_episodes(cfg.data)
-    train_files, val_files = split_episodes(files, cfg.val_fraction, cfg.seed)
-    train_set = EpisodeDataset(train_files, pcfg)
-    val_set = EpisodeDataset(val_files, pcfg) if val_files else None
-    if rank == 0:  # only once the data is known to be usable
-        out.mkdir(parents=True, exist_ok=True)
-        for stale in out.glob(".*.tmp*"):  # a checkpoint or log half-written by a killed run
-            stale.unlink()
-
-    last_path, best_path = out / "last.safetensors", out / "best.safetensors"
-    ckpt = None
-    resume_path = last_path if last_path.exists() else out / "last.pt"  # format 1 wrote last.pt
-    if cfg.resume and resume_path.exists():
-        ckpt = load_checkpoint(resume_path)
-        if not same_training_config(ckpt["config"], pcfg):
-            raise CheckpointError(f"{resume_path}: was trained with another policy config; use a new --out")
-
-    torch.manual_seed(cfg.seed)
-    np.random.seed(cfg.seed)
-    random.seed(cfg.seed)
-    policy = FEWTPolicy(pcfg, stats=compute_norm_stats(train_files, pcfg.use_imu)).to(device)
-    optimizer = policy.make_optimizer()
-    start_step, best_val, seconds_before = 0, math.inf, 0.0
-    if ckpt is not None:
-        policy.load_state_dict(ckpt["model"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        start_step, best_val = ckpt["step"], ckpt.get("best_val", math.inf)
-        seconds_before = ckpt.get("train_seconds", 0.0)
-        _set_rng_state(ckpt["rng"])
-        logger.info("resumed %s at step %d", resume_path, start_step)
-    if rank == 0:
-        (out / "config.json").write_text(json.dumps({"train": dataclasses.asdict(cfg), "policy": pcfg.to_dict()},
-                                                    indent=2, default=str))
-
-    model: torch.nn.Module = policy
-    if cfg.channels_last:  # parameters keep their names and shapes: checkpoints are unchanged
-        policy.model.backbone.to(memory_format=torch.channels_last)
-    if cfg.compile:
-        # In place, so state-dict keys (and checkpoints) stay those of the plain model; static shapes.
-        policy.model.compile(dynamic=False)
-    if distributed:
-        unused = pcfg.decoder_layers_run < pcfg.n_decoder_layers
-        model = torch.nn.parallel.DistributedDataParallel(
-            policy, device_ids=[local_rank] if device.type == "cuda" else None, find_unused_parameters=unused
-        )
-
-    def autocast():
-        return torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16)
-
-    remaining = cfg.steps - start_step
-    sampler = ChunkSampler(train_set.lengths, batch_size, cfg.seed, start_step, rank, world, max(remaining, 0))
-    # Note: the loader gets its own generator; otherwise creating its iterator draws from the global RNG
-    # and a resumed run would see other dropout masks and CVAE noise than an uninterrupted one.
-    loader = DataLoader(train_set, batch_size=batch_size, sampler=sampler, num_workers=cfg.num_workers,
-                        collate_fn=default_collate, generator=torch.Generator().manual_seed(cfg.seed))
-    log = _Logger(out, cfg.tensorboard, start_step) if rank == 0 else None
-    params = [p for p in policy.parameters() if p.requires_grad]
-    base_lrs = [g["lr"] for g in policy.parameter_groups()]  # the schedule scales these (stateless: resumes exactly)
-
-    def resume_state() -> dict[str, Any]:  # what every checkpoint carries so that a run can go on from it
-        return dict(step=step, optimizer=optimizer.state_dict(), rng=_rng_state(), best_val=best_val,
-                    train_config=dataclasses.asdict(cfg), train_seconds=seconds_before + time.perf_counter() - t0)
-
-    policy.train()
-    step = start_step
-    t0 = time.perf_counter()
-    bar = tqdm(total=cfg.steps, initial=start_step, desc="Training", unit="step", disable=not cfg.progress or rank)
-    try:
-        for batch in loader:
-            batch = _to(batch, device)
-            with autocast():
-                loss, info = model(batch)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            max_norm = pcfg.grad_clip_norm if pcfg.grad_clip_norm is not None else float("inf")
-            grad_norm = float(torch.nn.utils.clip_grad_norm_(params, max_norm))
-            factor = lr_factor(step, cfg.steps, pcfg)
-            for group, base_lr in zip(optimizer.param_groups, base_lrs):
-                group["lr"] = base_lr * factor
-            optimizer.step()
-            step += 1
-            bar.update(1)
-            bar.set_postfix(loss=f"{info['loss']:.3f}")
-            if log is not None and (step % cfg.log_every == 0 or step == cfg.steps):
-                scalars = {"train/loss": info["loss"], "train/l1": info["l1"], "train/kl": info["kl"],
-                           "train/lr": optimizer.param_groups[0]["lr"], "train/grad_norm": grad_norm,
-                           "train/samples_per_s": (step - start_step) * batch_size * world / (time.perf_counter() - t0)}
-                scalars.update({f"alpha/{k}": v for k, v in alpha_values(policy).items()})
-                log.log(step, scalars)
-            if val_set is not None and (step % cfg.val_every == 0 or step == cfg.steps):
-                val = _validate(policy, val_set, cfg, batch_size, device, autocast)
-                if log is not None:
-                    log.log(step, {"val/loss": val})
-                if val < best_val:
-                    best_val = val
-                    if rank == 0:
-                        save_checkpoint(best_path, policy, val_loss=val, **resume_state())
-            if rank == 0 and (step % cfg.save_every == 0 or step == cfg.steps):
-                save_checkpoint(last_path, policy, **resume_state())
-            if rank == 0 and cfg.keep_every and step % cfg.keep_every == 0:
-                save_checkpoint(out / f"step_{step:06d}.safetensors", policy, **resume_state())
-    finally:
-        bar.close()
-        if log is not None:
-            log.close()
-        train_set.close()
-        if val_set is not None:
-            val_set.close()
-    if val_set is None and rank == 0:  # no validation split: the last weights are the best we know
-        save_checkpoint(best_path, policy, step=step, val_loss=None)
-    if distributed:
-        dist.barrier()
-    return {"step": step, "best_val": best_val, "last": str(last_path), "best": str(best_path),
-            "train_seconds": seconds_before + time.perf_counter() - t0,
-            "train_episodes": len(train_files), "val_episodes": len(val_files)}
+    return _Trainer(cfg).run()

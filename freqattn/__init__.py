@@ -6,7 +6,7 @@
 
 from .ema import EMA, FEEMA
 from .fecam import FECAM, dct_matrix
-from .helpers import insert_block
+from .helpers import insert_block, replace_attn
 from .hwd import HWD, WaveletDownsample
 from .registry import BLOCK_KINDS, block_kind, create_block, get_block, list_blocks, register_block
 from .ts_dwt import TSDWT
@@ -58,6 +58,7 @@ __all__ = [
     "idwt",
     "idwt2",
     "insert_block",
+    "replace_attn",
     "list_blocks",
     "register_block",
     "wavedec",

@@ -31,10 +31,11 @@ import tempfile
 from pathlib import Path
 
 import torch
+from einops import rearrange
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["available", "disabled", "haar_dwt2", "haar_idwt2", "usable"]
+__all__ = ["available", "disabled", "haar_dwt2", "haar_idwt2", "haar_dwt2_torch", "haar_idwt2_torch", "usable"]
 
 _SOURCE = Path(__file__).with_name("csrc") / "haar.c"
 _FLAGS = ("-O3", "-shared", "-fPIC", "-pthread")
@@ -116,20 +117,33 @@ def available() -> bool:
     return _library() is not None
 
 
+def _functorch_wrapped(x: torch.Tensor) -> bool:
+    """Whether ``x`` is a ``torch.func`` (vmap, grad, jvp) wrapper; True when PyTorch cannot tell us.
+
+    The check is a private PyTorch function: if a release renames it, the kernel is not used for
+    any tensor (the convolution path is always right), rather than every Haar call failing.
+    """
+    check = getattr(getattr(torch._C, "_functorch", None), "is_functorch_wrapped_tensor", None)
+    return True if check is None else bool(check(x))
+
+
 def usable(x: torch.Tensor) -> bool:
-    """Whether ``x`` may take the compiled path: a plain contiguous float32/float64 CPU tensor, eager mode."""
+    """Whether ``x`` may take the compiled path: a plain contiguous float32/float64 CPU tensor, eager mode.
+
+    The cheap, public checks come first: under ``torch.compile``, tracing or ONNX export, and with
+    ``FREQATTN_NATIVE=0``, nothing else is consulted (so dynamo never meets the private functorch check
+    and compiles FE-EMA without a graph break).
+    """
+    if _disabled or torch.compiler.is_compiling() or torch.jit.is_tracing() or torch.jit.is_scripting():
+        return False
+    if torch.onnx.is_in_onnx_export() or not available():
+        return False
     return (
-        not _disabled
-        and type(x) is torch.Tensor  # not a FakeTensor or another subclass
-        and not torch._C._functorch.is_functorch_wrapped_tensor(x)  # vmap, torch.func.grad
+        type(x) is torch.Tensor  # not a FakeTensor or another subclass
         and x.device.type == "cpu"
         and x.dtype in _SUFFIX
         and x.is_contiguous()
-        and not torch.compiler.is_compiling()
-        and not torch.jit.is_tracing()
-        and not torch.jit.is_scripting()
-        and not torch.onnx.is_in_onnx_export()
-        and available()
+        and not _functorch_wrapped(x)  # vmap, torch.func.grad
     )
 
 
@@ -140,8 +154,32 @@ def _run(kind: str, src: torch.Tensor, dst: torch.Tensor, planes: int, h2: int, 
     return dst
 
 
+def haar_dwt2_torch(x: torch.Tensor) -> torch.Tensor:
+    """The kernel's arithmetic in PyTorch ops: ``(..., H, W)`` (H, W even) to ``(..., 4, H/2, W/2)``.
+
+    Elementwise butterflies that inductor fuses into one pass; used under ``torch.compile`` and for
+    every tensor :func:`usable` turns away (the kernel's backward and jvp included).
+    """
+    # Note: the scale is applied before the stack so that inductor fuses everything into one pass.
+    v = rearrange(x * 0.5, "... (h i) (w j) -> ... i j h w", i=2, j=2)
+    a, b, c, d = v[..., 0, 0, :, :], v[..., 0, 1, :, :], v[..., 1, 0, :, :], v[..., 1, 1, :, :]
+    s1, d1, s2, d2 = a + b, a - b, c + d, c - d
+    return torch.stack([s1 + s2, s1 - s2, d1 + d2, d1 - d2], dim=-3)
+
+
+def haar_idwt2_torch(y: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`haar_dwt2_torch`: ``(..., 4, h, w)`` to ``(..., 2h, 2w)``."""
+    half = y * 0.5
+    ll, lh, hl, hh = half[..., 0, :, :], half[..., 1, :, :], half[..., 2, :, :], half[..., 3, :, :]
+    s1, s2, d1, d2 = ll + lh, ll - lh, hl + hh, hl - hh
+    blocks = torch.stack([s1 + d1, s1 - d1, s2 + d2, s2 - d2], dim=-3)  # (..., i j, h, w)
+    return rearrange(blocks, "... (i j) h w -> ... (h i) (w j)", i=2, j=2)
+
+
 def _forward(x: torch.Tensor) -> torch.Tensor:
     x = x.contiguous()
+    if not usable(x):
+        return haar_dwt2_torch(x)
     h, w = x.shape[-2:]
     y = torch.empty(x.shape[:-2] + (4, h // 2, w // 2), dtype=x.dtype, device=x.device)
     return _run("dwt2", x, y, x.numel() // (h * w), h // 2, w // 2)
@@ -149,6 +187,8 @@ def _forward(x: torch.Tensor) -> torch.Tensor:
 
 def _inverse(y: torch.Tensor) -> torch.Tensor:
     y = y.contiguous()
+    if not usable(y):
+        return haar_idwt2_torch(y)
     h2, w2 = y.shape[-2:]
     x = torch.empty(y.shape[:-3] + (2 * h2, 2 * w2), dtype=y.dtype, device=y.device)
     return _run("idwt2", y, x, y.numel() // (4 * h2 * w2), h2, w2)
@@ -156,7 +196,8 @@ def _inverse(y: torch.Tensor) -> torch.Tensor:
 
 class _HaarTransform(torch.autograd.Function):
     # The Haar transform is linear and orthogonal: its tangent map is itself and its gradient
-    # (the adjoint) is the other direction.
+    # (the adjoint) is the other direction. Every direction re-checks :func:`usable` on its own
+    # input (a gradient or tangent may be a functorch wrapper, another dtype or non-contiguous).
     @staticmethod
     def forward(x, inverse: bool):
         return _inverse(x) if inverse else _forward(x)

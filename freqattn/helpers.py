@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import nn
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["check_rank", "check_divisible", "check_min_size", "insert_block", "factory_kwargs", "TIMM_IGNORED_KWARGS"]
+__all__ = ["check_rank", "check_divisible", "check_min_size", "insert_block", "replace_attn", "factory_kwargs",
+           "TIMM_IGNORED_KWARGS"]
 
 
 def check_rank(x: torch.Tensor, rank: int, name: str, layout: str) -> None:
@@ -106,3 +107,41 @@ def insert_block(model: nn.Module, after: str, block: nn.Module, name: str | Non
         target.register_forward_hook(_hook)
     logger.debug("inserted %s after %s as %s.%s", type(block).__name__, after, after, attr)
     return block
+
+
+def _channels_of(module: nn.Module) -> int:
+    """Input channels of an attention module: its first Conv2d / Linear (timm's SE, ECA, CBAM ...)."""
+    for m in module.modules():
+        if isinstance(m, nn.Conv2d):
+            return m.in_channels
+        if isinstance(m, nn.Linear):
+            return m.in_features
+    raise ValueError(f"replace_attn: cannot tell the channels of {type(module).__name__} (it has no Conv2d or "
+                     "Linear); pass a model whose attention modules have one")
+
+
+def replace_attn(model: nn.Module, old: type[nn.Module] | tuple[type[nn.Module], ...],
+                 new: Callable[..., nn.Module], **kwargs) -> list[str]:
+    """Replace every ``old`` module of ``model`` with ``new(channels, **kwargs)``, in place.
+
+    For the families whose attention is hard-wired rather than a constructor argument (timm's RegNetY
+    builds ``SEModule`` itself): ``replace_attn(regnety, timm.layers.SEModule, FEEMA, factor=8)``.
+    ``channels`` is read from the replaced module's first Conv2d or Linear; the new block takes the
+    old one's place (same name, same device and dtype), so state-dict keys of other modules do not
+    change. The new block must keep the shape, as every ``attn2d`` block of the registry does.
+
+    Returns:
+        The dotted names of the replaced modules (an empty ``old`` match raises a ValueError).
+    """
+    targets = [(name, m) for name, m in model.named_modules() if name and isinstance(m, old)]
+    if not targets:
+        names = old.__name__ if isinstance(old, type) else [t.__name__ for t in old]
+        raise ValueError(f"replace_attn: model {type(model).__name__} has no {names} module to replace")
+    for name, module in targets:
+        parent_name, _, attr = name.rpartition(".")
+        parent = model.get_submodule(parent_name) if parent_name else model
+        ref = next(iter(module.parameters()), None)
+        dd = {} if ref is None else {"device": ref.device, "dtype": ref.dtype}
+        setattr(parent, attr, new(_channels_of(module), **dd, **kwargs))
+    logger.debug("replaced %d %s modules with %s", len(targets), old, getattr(new, "__name__", new))
+    return [name for name, _ in targets]

@@ -32,7 +32,6 @@ import numpy as np
 import pywt
 import torch
 import torch.nn.functional as F
-from einops import rearrange
 from torch import nn
 
 from . import _native
@@ -270,19 +269,6 @@ def _crop_rec(full: torch.Tensor, dim: int, n: int, flen: int, mode: str) -> tor
 # one-level 2-D
 
 
-def _haar_dwt2_arith(x: torch.Tensor) -> torch.Tensor:
-    """Haar bands of an even-sized ``(..., H, W)`` tensor as ``(..., 4, H/2, W/2)``.
-
-    Elementwise butterflies that inductor fuses into one pass over memory; used under
-    ``torch.compile``.
-    """
-    v = rearrange(x * 0.5, "... (h i) (w j) -> ... i j h w", i=2, j=2)
-    a, b, c, d = v[..., 0, 0, :, :], v[..., 0, 1, :, :], v[..., 1, 0, :, :], v[..., 1, 1, :, :]
-    s1, d1, s2, d2 = a + b, a - b, c + d, c - d
-    # Note: the scale is applied before the stack so that inductor fuses everything into one pass.
-    return torch.stack([s1 + s2, s1 - s2, d1 + d2, d1 - d2], dim=-3)
-
-
 def _outer_kernels(f_h: np.ndarray, f_w: np.ndarray, g_h: np.ndarray, g_w: np.ndarray) -> np.ndarray:
     """Kernels of the bands (cA, cH, cV, cD) from low (f) and high (g) filters per axis."""
     return np.stack([np.outer(f_h, f_w), np.outer(g_h, f_w), np.outer(f_h, g_w), np.outer(g_h, g_w)])[:, None]
@@ -318,7 +304,7 @@ def _dwt2_stacked(x: torch.Tensor, name: str, mode: str) -> torch.Tensor:
     if _is_haar(name) and _native.usable(flat):
         y = _native.haar_dwt2(flat)  # (N, C, 4, H', W'), one pass (see freqattn._native)
     elif _is_haar(name) and torch.compiler.is_compiling():
-        y = _haar_dwt2_arith(flat)  # (N, C, 4, H', W')
+        y = _native.haar_dwt2_torch(flat)  # (N, C, 4, H', W'), fused by inductor
     else:
         channels = flat.shape[1]
         kernels = _kernels(name, False, flat, channels)  # (4C, 1, F, F)
@@ -348,6 +334,8 @@ def _idwt2_stacked(y: torch.Tensor, name: str, mode: str) -> torch.Tensor:
     channels = lead[-1] if lead else 1
     if _is_haar(name) and _native.usable(y):
         return _native.haar_idwt2(y)  # Haar's reconstruction needs no cropping, in any mode
+    if _is_haar(name) and torch.compiler.is_compiling():
+        return _native.haar_idwt2_torch(y)  # no pywt call inside the traced graph
     flat = y.reshape((-1, 4 * channels, h, w))  # (N, 4C, H', W')
     flen = len(_filters(name)[2])
     kernels = _kernels(name, True, flat, channels)

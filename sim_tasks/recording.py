@@ -46,8 +46,8 @@ class RecordConfig:
     """
 
     task: str
-    episodes: int
     out: str
+    episodes: int = 50
     cameras: tuple[str, ...] = ("top",)
     image_size: tuple[int, int] = (480, 640)
     workers: int = 1

@@ -9,27 +9,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from torch import nn
 
 from freqattn.analysis import count_flops, count_params
 
-from ..modeling_fewt import FEWTPolicy
+from ..modeling_fewt import InferenceGraph
 from ..presets import make_policy
 
-__all__ = ["PolicyCost", "policy_costs", "format_cost_table", "write_cost_tables", "InferenceGraph"]
-
-
-class InferenceGraph(nn.Module):
-    """The policy's inference path (z = 0) as ``forward(qpos, images[, imu])``, for counting and CAMs."""
-
-    def __init__(self, policy: FEWTPolicy) -> None:
-        super().__init__()
-        self.policy = policy
-
-    def forward(self, qpos: torch.Tensor, images: torch.Tensor, imu: torch.Tensor | None = None) -> torch.Tensor:
-        """``(B, S), (B, N, 3, H, W)[, (B, 6)] -> (B, K, A)`` normalised actions."""
-        pred, _ = self.policy.model(qpos, images, imu)
-        return pred
+__all__ = ["PolicyCost", "policy_costs", "format_cost_table", "write_cost_tables"]
 
 
 @dataclass
@@ -53,7 +39,7 @@ def policy_costs(presets: Sequence[str], image_size: tuple[int, int] = (480, 640
         inputs = (torch.zeros(1, cfg.state_dim), torch.rand(1, len(cfg.cameras), 3, *cfg.image_size))
         if cfg.use_imu:
             inputs = (*inputs, torch.zeros(1, cfg.imu_dim))
-        report = count_flops(InferenceGraph(policy), inputs)
+        report = count_flops(InferenceGraph(policy, raw=False), inputs)
         rows.append(PolicyCost(name, count_params(policy), report.total, report.by_module, report.unsupported))
     return rows
 

@@ -15,17 +15,20 @@ import torch
 from torch import nn
 
 from ..constants import IMAGES
-from ..modeling_fewt import FEWTPolicy
+from ..modeling_fewt import FEWTPolicy, InferenceGraph
 
 __all__ = ["PolicyCAM", "gradcam_maps", "gradcam_panel", "default_target_layer"]
 
 
 class PolicyCAM(nn.Module):
-    """``forward(image (B, 3, H, W)) -> (B, K * A)``: one camera varies, the rest of the observation is fixed."""
+    """``forward(image (B, 3, H, W)) -> (B, K * A)``: one camera varies, the rest of the observation is fixed.
+
+    The image is in [0, 1]; the output is the normalised chunk of :class:`InferenceGraph` (``raw=False``).
+    """
 
     def __init__(self, policy: FEWTPolicy, obs: dict[str, torch.Tensor], camera: int = 0) -> None:
         super().__init__()
-        self.policy, self.camera = policy, camera
+        self.policy, self.camera, self.graph = policy, camera, InferenceGraph(policy, raw=False)
         self.qpos, self.images, self.imu = policy._prepare(obs)  # normalised, (1, ...)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
@@ -34,8 +37,7 @@ class PolicyCAM(nn.Module):
         images[:, self.camera] = image
         qpos = self.qpos.expand(image.shape[0], -1)
         imu = None if self.imu is None else self.imu.expand(image.shape[0], -1)
-        pred, _ = self.policy.model(qpos, images, imu)
-        return pred.flatten(1)
+        return self.graph(qpos, images, imu).flatten(1)
 
 
 def default_target_layer(policy: FEWTPolicy) -> nn.Module:

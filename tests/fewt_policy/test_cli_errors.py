@@ -84,6 +84,7 @@ def test_every_checkpoint_command_refuses_a_code_executing_pickle(tmp_path, bad_
     for args in (
         ("eval", "--ckpt", str(root / "evil.pt"), "--task", "transfer_cube", "--episodes", "1"),
         ("gradcam", "--ckpt", str(root / "evil.pt"), "--episode", str(episode), "--out", str(tmp_path / "g.png")),
+        ("export", "--ckpt", str(root / "evil.pt"), "--out", str(tmp_path / "p.onnx")),
     ):
         res = fewt(*args)
         assert_one_line_error(res, args[0], 1, "arbitrary Python objects", "nothing in it was executed")
@@ -96,6 +97,11 @@ def test_missing_and_corrupt_checkpoints(tmp_path, bad_checkpoints):
     assert_one_line_error(res, "eval", 1, "does not exist")
     res = fewt("eval", "--ckpt", str(root / "corrupt.safetensors"), "--task", "transfer_cube")
     assert_one_line_error(res, "eval", 1, "cannot be read")
+    res = fewt("export", "--ckpt", str(root / "corrupt.safetensors"), "--out", str(tmp_path / "p.onnx"))
+    assert_one_line_error(res, "export", 1, "cannot be read")
+    res = fewt("export", "--ckpt", str(root / "corrupt.safetensors"), "--out", str(tmp_path / "p.pt"))
+    assert_one_line_error(res, "export", 2, "p.pt", ".onnx")
+    assert not (tmp_path / "p.onnx").exists()
 
 
 def test_other_commands_fail_in_one_line(tmp_path, bad_checkpoints):

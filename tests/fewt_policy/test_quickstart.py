@@ -37,6 +37,7 @@ def test_micro_quickstart_report_and_resume(tmp_path):
         assert f"| {preset} |" in md
     assert res["train_act"]["step"] == res["train_fewt"]["step"] == p.steps
     assert "chunks of 100" in md and "120x160" in md  # the cpu recipe's inference and resolution
+    assert "**Goal**" in md and "not met" in md  # a micro run never reaches 60% of 20 rollouts
 
     t0 = time.perf_counter()
     quickstart(cfg)  # everything is done: every stage is skipped
@@ -62,3 +63,17 @@ def test_plan_fits_the_budget_and_trains_act_only_at_full_length():
     demo = plan(30)
     assert demo.presets == ("fewt",) and demo.eval_episodes >= 20 and demo.episodes == 50
     assert plan(120).presets == ("fewt", "act")
+
+
+def test_report_cites_the_benchmarks_committed_rows():
+    # The rows of presets a budget leaves out come from benchmarks/cpu_recipe.py's committed JSON
+    # files of the current recipe (the report once looked one directory too high and cited none).
+    from fewt_policy import SCALES
+    from fewt_policy.report import BENCHMARK_RESULTS, _benchmark_rows
+
+    files = sorted((BENCHMARK_RESULTS / SCALES["cpu"].digest()).glob("fewt_seed*_step*.json"))
+    if not files:
+        pytest.skip("no committed benchmark result for the current recipe")
+    last = json.loads(files[-1].read_text())
+    assert f"{last['successes']}/{last['episodes']} successes" in _benchmark_rows(["fewt"])
+    assert _benchmark_rows(["no_such_preset"]) == ""

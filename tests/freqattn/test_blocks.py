@@ -249,7 +249,7 @@ def test_feema_torch_compile_matches_eager():
     m = fa.FEEMA(64, factor=8).eval()
     x = torch.randn(2, 64, 15, 20)
     with torch.no_grad():
-        torch.testing.assert_close(torch.compile(m)(x), m(x), atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(torch.compile(m, fullgraph=True)(x), m(x), atol=1e-5, rtol=1e-5)
 
 
 @pytest.mark.parametrize("block", [fa.EMA, fa.FEEMA])

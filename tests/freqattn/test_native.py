@@ -94,3 +94,34 @@ def test_native_path_keeps_torch_func_and_forward_ad_working():
     with fwad.dual_level():
         out = fa.IDWT2d()(fwad.make_dual(fa.DWT2d()(x), fa.DWT2d()(x)))
         torch.testing.assert_close(fwad.unpack_dual(out).tangent, x)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.bfloat16])
+def test_torch_fallback_is_the_kernels_arithmetic(dtype):
+    # The fallback the kernel's backward and jvp take for tensors it turns away, against pywt.
+    pywt = pytest.importorskip("pywt")
+    x = torch.randn(2, 3, 6, 8, dtype=torch.float64)
+    ref = np.stack(pywt.dwt2(x.numpy(), "haar")[0:1] + tuple(pywt.dwt2(x.numpy(), "haar")[1]), axis=-3)
+    y = _native.haar_dwt2_torch(x.to(dtype))
+    torch.testing.assert_close(y.double(), torch.from_numpy(ref), atol=0.05 if dtype == torch.bfloat16 else 1e-6,
+                               rtol=0)
+    torch.testing.assert_close(_native.haar_idwt2_torch(y).double(), x, atol=0.1 if dtype == torch.bfloat16 else 1e-6,
+                               rtol=0)
+
+
+def test_backward_rechecks_its_gradient():
+    # A non-contiguous float64 gradient through a float32-free path: the kernel must not see it raw.
+    x = torch.randn(2, 3, 6, 4, dtype=torch.float64, requires_grad=True)
+    y = fa.DWT2d()(x)
+    g = torch.randn(y.shape[::-1], dtype=torch.float64).permute(*reversed(range(y.dim())))
+    assert not g.is_contiguous()
+    (gx,) = torch.autograd.grad(y, x, g)
+    with _native.disabled():
+        (ref,) = torch.autograd.grad(fa.DWT2d()(x), x, g)
+    torch.testing.assert_close(gx, ref)
+
+
+def test_private_functorch_check_missing_means_no_kernel(monkeypatch):
+    monkeypatch.delattr(torch._C._functorch, "is_functorch_wrapped_tensor")
+    assert not _native.usable(torch.randn(2, 4, 4))
+    torch.testing.assert_close(fa.DWT2d()(torch.ones(1, 2, 2)).flatten()[0], torch.tensor(2.0))

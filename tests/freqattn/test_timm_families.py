@@ -1,0 +1,118 @@
+"""FE-EMA / EMA inside every timm family that has an attention hook: forward, backward, torch.compile.
+
+Each family takes the block its own way (issue 13, part 3):
+
+========================  ==============================================================
+ResNet                    ``block_args=dict(attn_layer=B)`` (no extra keywords)
+SE-ResNeXt                the same hook, replacing its SE module
+EfficientNet              ``se_layer=B`` (passes ``act_layer``, ``device``, ``dtype``)
+RegNetY                   SE is hard-wired: :func:`freqattn.replace_attn` swaps it
+ByobNet                   ``ByoModelCfg(attn_layer=B)`` (passes ``act_layer``)
+ConvNeXt                  no hook: :func:`freqattn.insert_block` after a stage
+========================  ==============================================================
+"""
+
+import dataclasses
+import functools
+
+import pytest
+import torch
+
+import freqattn as fa
+
+timm = pytest.importorskip("timm")
+
+pytestmark = pytest.mark.slow
+
+
+# timm zero-initialises the last norm of each residual branch by default, which makes every
+# block placed before it start with a zero gradient; the test asks that the blocks learn, so
+# the families that do it are built with ``zero_init_last=False``.
+
+
+def _resnet(block):
+    return timm.create_model("resnet18", num_classes=4, block_args=dict(attn_layer=block),
+                             zero_init_last=False), block
+
+
+def _seresnext(block):
+    return timm.create_model("seresnext26d_32x4d", num_classes=4, block_args=dict(attn_layer=block),
+                             zero_init_last=False), block
+
+
+def _efficientnet(block):
+    return timm.create_model("efficientnet_b0", num_classes=4, se_layer=block), block
+
+
+def _regnety(block):
+    from timm.layers import SEModule
+
+    model = timm.create_model("regnety_002", num_classes=4, zero_init_last=False)
+    names = fa.replace_attn(model, SEModule, block)
+    assert len(names) == 13 and not any(isinstance(m, SEModule) for m in model.modules())
+    return model, block
+
+
+def _byobnet(block):
+    from timm.models.byobnet import ByobNet, model_cfgs
+
+    cfg = dataclasses.replace(model_cfgs["seresnext26ts"], attn_layer=block)
+    return ByobNet(cfg, num_classes=4, zero_init_last=False), block
+
+
+def _convnext(block):
+    model = timm.create_model("convnext_atto", num_classes=4)
+    fa.insert_block(model, "stages.2", block(160))
+    return model, block
+
+
+FAMILIES = {"resnet": _resnet, "seresnext": _seresnext, "efficientnet": _efficientnet, "regnety": _regnety,
+            "byobnet": _byobnet, "convnext": _convnext}
+BLOCKS = {"ema": functools.partial(fa.EMA, factor=8), "fe_ema": functools.partial(fa.FEEMA, factor=8)}
+
+
+def _build(family, block_name):
+    torch.manual_seed(0)
+    model, block = FAMILIES[family](BLOCKS[block_name])
+    cls = block.func
+    n = sum(isinstance(m, cls) for m in model.modules())
+    assert n > 0, f"{family}: no {cls.__name__} was built"
+    return model
+
+
+@pytest.mark.parametrize("block_name", sorted(BLOCKS))
+@pytest.mark.parametrize("family", sorted(FAMILIES))
+def test_forward_backward_every_block_learns(family, block_name):
+    model = _build(family, block_name).train()
+    x = torch.randn(2, 3, 64, 64)
+    out = model(x)
+    assert out.shape == (2, 4) and torch.isfinite(out).all()
+    out.square().sum().backward()
+    cls = BLOCKS[block_name].func
+    for name, m in model.named_modules():
+        if isinstance(m, cls):
+            grads = [p.grad for p in m.parameters()]
+            assert all(g is not None for g in grads), f"{family}: {name} got no gradient"
+            assert any(g.abs().sum() > 0 for g in grads), f"{family}: {name} has all-zero gradients"
+
+
+@pytest.mark.parametrize("family", sorted(FAMILIES))
+def test_torch_compile_whole_graph(family):
+    # aot_eager traces with dynamo and AOTAutograd (no graph break allowed, backward included) without
+    # inductor's codegen time; FE-EMA under inductor is covered in test_blocks.
+    model = _build(family, "fe_ema").eval()
+    x = torch.randn(2, 3, 64, 64, requires_grad=True)
+    compiled = torch.compile(model, backend="aot_eager", fullgraph=True)
+    out = compiled(x)
+    torch.testing.assert_close(out, model(x), atol=1e-5, rtol=1e-4)
+    (g,) = torch.autograd.grad(out.sum(), x)
+    (g_ref,) = torch.autograd.grad(model(x).sum(), x)
+    torch.testing.assert_close(g, g_ref, atol=1e-5, rtol=1e-4)
+
+
+def test_replace_attn_errors_name_the_problem():
+    model = timm.create_model("resnet18", num_classes=4)
+    with pytest.raises(ValueError, match="no SEModule"):
+        from timm.layers import SEModule
+
+        fa.replace_attn(model, SEModule, fa.FEEMA)
