@@ -11,21 +11,11 @@ from __future__ import annotations
 import numpy as np
 
 from ..constants import LEFT_FINGER, RIGHT_FINGER, TABLE
-from ..core import Task, Waypoint
+from ..core import Task
 from ..geometry import quat_axis_angle, quat_mul, quat_rotate
+from .scene import uniform_pose, waypoint
 
 __all__ = ["TransferCube", "Insertion"]
-
-_IDENTITY = (1.0, 0.0, 0.0, 0.0)
-
-
-def _uniform_pose(rng: np.random.Generator, x: tuple[float, float], y: tuple[float, float], z: float = 0.05):
-    return np.array([rng.uniform(*x), rng.uniform(*y), z, *_IDENTITY])
-
-
-def _wp(t, xyz, quat, gripper) -> Waypoint:
-    return Waypoint(int(t), tuple(float(v) for v in xyz), tuple(float(v) for v in quat), float(gripper))
-
 
 class TransferCube(Task):
     """The right arm picks up the red cube and hands it to the left arm.
@@ -44,7 +34,7 @@ class TransferCube(Task):
     keep_scene_objects = True
 
     def sample_env_state(self, rng):
-        return _uniform_pose(rng, (0.0, 0.2), (0.4, 0.6))
+        return uniform_pose(rng, (0.0, 0.2), (0.4, 0.6))
 
     def stage(self, env) -> int:
         pairs = env.contact_pairs()
@@ -65,34 +55,34 @@ class TransferCube(Task):
         meet_left = quat_axis_angle([1, 0, 0], 90)
         meet = np.array([0.0, 0.5, 0.25])
         right = [
-            _wp(0, ee_right[:3], ee_right[3:], 0),
-            _wp(90, box + [0, 0, 0.08], pick, 1),  # above the cube
-            _wp(130, box + [0, 0, -0.015], pick, 1),  # down
-            _wp(170, box + [0, 0, -0.015], pick, 0),  # close
-            _wp(200, box + [0, 0, 0.1], pick, 0),  # lift
-            _wp(240, meet + [0.05, 0, 0], pick, 0),  # towards the meeting point
-            _wp(250, meet, pick, 0),
-            _wp(320, meet, pick, 0),
-            _wp(330, meet, pick, 1),  # open: hand over
-            _wp(370, meet + [0.1, 0, 0], pick, 1),  # retreat to the right
-            _wp(400, meet + [0.1, 0, 0], pick, 1),
+            waypoint(0, ee_right[:3], ee_right[3:], 0),
+            waypoint(90, box + [0, 0, 0.08], pick, 1),  # above the cube
+            waypoint(130, box + [0, 0, -0.015], pick, 1),  # down
+            waypoint(170, box + [0, 0, -0.015], pick, 0),  # close
+            waypoint(200, box + [0, 0, 0.1], pick, 0),  # lift
+            waypoint(240, meet + [0.05, 0, 0], pick, 0),  # towards the meeting point
+            waypoint(250, meet, pick, 0),
+            waypoint(320, meet, pick, 0),
+            waypoint(330, meet, pick, 1),  # open: hand over
+            waypoint(370, meet + [0.1, 0, 0], pick, 1),  # retreat to the right
+            waypoint(400, meet + [0.1, 0, 0], pick, 1),
         ]
         wait = meet + [-0.15, 0, -0.02]
         left = [
-            _wp(0, ee_left[:3], ee_left[3:], 0),
-            _wp(100, wait, meet_left, 1),  # wait beside the meeting point
-            _wp(250, wait, meet_left, 1),
+            waypoint(0, ee_left[:3], ee_left[3:], 0),
+            waypoint(100, wait, meet_left, 1),  # wait beside the meeting point
+            waypoint(250, wait, meet_left, 1),
         ]
         if t < 250:
             return left, right
         # Re-planned at step 250, with the cube held at the meeting point: grasp it where it is.
         grasp = current["env_state"][:3] + [0.01, 0, 0]
         left += [
-            _wp(275, grasp + [-0.1, 0, 0], meet_left, 1),  # line up beside the cube
-            _wp(300, grasp, meet_left, 1),  # slide the open fingers around it
-            _wp(315, grasp, meet_left, 0),  # close the gripper
-            _wp(360, meet + [-0.1, 0, -0.02], meet_left, 0),  # pull to the left
-            _wp(400, meet + [-0.1, 0, -0.02], meet_left, 0),
+            waypoint(275, grasp + [-0.1, 0, 0], meet_left, 1),  # line up beside the cube
+            waypoint(300, grasp, meet_left, 1),  # slide the open fingers around it
+            waypoint(315, grasp, meet_left, 0),  # close the gripper
+            waypoint(360, meet + [-0.1, 0, -0.02], meet_left, 0),  # pull to the left
+            waypoint(400, meet + [-0.1, 0, -0.02], meet_left, 0),
         ]
         return left, right
 
@@ -138,8 +128,8 @@ class Insertion(Task):
     _STANDOFF, _DEPTH, _GAIN, _MAX_STEP, _MAX_TURN = 0.03, 0.022, 0.3, 0.004, 1.0
 
     def sample_env_state(self, rng):
-        peg = _uniform_pose(rng, (0.1, 0.2), (0.4, 0.6))
-        socket = _uniform_pose(rng, (-0.2, -0.1), (0.4, 0.6))
+        peg = uniform_pose(rng, (0.1, 0.2), (0.4, 0.6))
+        socket = uniform_pose(rng, (-0.2, -0.1), (0.4, 0.6))
         return np.concatenate([peg, socket])
 
     def stage(self, env) -> int:
@@ -165,25 +155,25 @@ class Insertion(Task):
         meet = np.array([0.0, 0.5, 0.15])
         up = np.array([0, 0, 0.1])
         left = [
-            _wp(0, ee_left[:3], ee_left[3:], 0),
-            _wp(120, socket + up, pick_left, 1),  # above the socket
-            _wp(170, socket, pick_left, 1),  # down
-            _wp(200, socket, pick_left, 0),  # close
-            _wp(220, socket + 0.2 * up, pick_left, 0),  # lift
-            _wp(285, meet + [-0.12, 0, 0], pick_left, 0),  # towards the meeting point
-            _wp(320, meet + [-0.08, 0, 0], pick_left, 0),  # hold the socket there
-            _wp(400, meet + [-0.08, 0, 0], pick_left, 0),
+            waypoint(0, ee_left[:3], ee_left[3:], 0),
+            waypoint(120, socket + up, pick_left, 1),  # above the socket
+            waypoint(170, socket, pick_left, 1),  # down
+            waypoint(200, socket, pick_left, 0),  # close
+            waypoint(220, socket + 0.2 * up, pick_left, 0),  # lift
+            waypoint(285, meet + [-0.12, 0, 0], pick_left, 0),  # towards the meeting point
+            waypoint(320, meet + [-0.08, 0, 0], pick_left, 0),  # hold the socket there
+            waypoint(400, meet + [-0.08, 0, 0], pick_left, 0),
         ]
         right = [
-            _wp(0, ee_right[:3], ee_right[3:], 0),
-            _wp(120, peg + up, pick_right, 1),
-            _wp(170, peg, pick_right, 1),
-            _wp(200, peg, pick_right, 0),
-            _wp(220, peg + 0.2 * up, pick_right, 0),
+            waypoint(0, ee_right[:3], ee_right[3:], 0),
+            waypoint(120, peg + up, pick_right, 1),
+            waypoint(170, peg, pick_right, 1),
+            waypoint(200, peg, pick_right, 0),
+            waypoint(220, peg + 0.2 * up, pick_right, 0),
         ]
         if t < self._SERVO_FROM:
-            return left, right + [_wp(285, meet + [0.12, 0, 0], pick_right, 0)]
-        return left, right + [_wp(t, *self._servo_peg(current), 0)]
+            return left, right + [waypoint(285, meet + [0.12, 0, 0], pick_right, 0)]
+        return left, right + [waypoint(t, *self._servo_peg(current), 0)]
 
     def _servo_peg(self, current) -> tuple[np.ndarray, np.ndarray]:
         """The right mocap pose for this step: one bounded step of the peg towards its target."""

@@ -14,8 +14,7 @@ import numpy as np
 from ..constants import RIGHT_FINGER, TABLE
 from ..core import Task
 from ..geometry import quat_axis_angle, quat_mul
-from .aloha import _uniform_pose, _wp
-from .building_blocks import add_free_box, set_inertia
+from .scene import add_free_box, set_inertia, uniform_pose, waypoint
 
 __all__ = ["DrawerStorage"]
 
@@ -67,7 +66,7 @@ class DrawerStorage(Task):
             _box(drawer, name, size, pos, wood)
 
     def sample_env_state(self, rng):
-        item = _uniform_pose(rng, (0.05, 0.2), (0.4, 0.6), z=HALF)
+        item = uniform_pose(rng, (0.05, 0.2), (0.4, 0.6), z=HALF)
         drawer = [rng.uniform(-0.15, -0.05), rng.uniform(0.45, 0.55), 0.0]  # x, y, slide (0: open)
         return np.concatenate([item, drawer])
 
@@ -94,12 +93,12 @@ class DrawerStorage(Task):
         drawer = np.array([env_state[7], env_state[8], 0.0])
         pick = quat_mul(ee_right[3:], quat_axis_angle([0, 1, 0], -60))
         right = [
-            _wp(0, ee_right[:3], ee_right[3:], 0),
-            _wp(90, item + [0, 0, 0.08], pick, 1),
-            _wp(130, item + [0, 0, 0.015], pick, 1),
-            _wp(150, item + [0, 0, 0.015], pick, 0),
+            waypoint(0, ee_right[:3], ee_right[3:], 0),
+            waypoint(90, item + [0, 0, 0.08], pick, 1),
+            waypoint(130, item + [0, 0, 0.015], pick, 1),
+            waypoint(150, item + [0, 0, 0.015], pick, 0),
         ]
-        left = [_wp(0, ee_left[:3], ee_left[3:], 0), _wp(400, ee_left[:3], ee_left[3:], 0)]
+        left = [waypoint(0, ee_left[:3], ee_left[3:], 0), waypoint(400, ee_left[:3], ee_left[3:], 0)]
         if t < 150:
             return left, right
         # Re-planned with the object in hand: lower its centre to just above the drawer floor.
@@ -108,12 +107,12 @@ class DrawerStorage(Task):
         above = drawer + [0, 0, 2 * WALL_H + HALF + 0.07] - grip
         inside = drawer + [0, 0, 2 * T + HALF + 0.01] - grip
         right += [
-            _wp(180, item + [0, 0, 0.15], pick, 0),  # lift
-            _wp(230, above, pick, 0),  # over the drawer
-            _wp(265, inside, pick, 0),  # lower in
-            _wp(275, inside, pick, 1),  # release
-            _wp(305, above, pick, 1),  # back out
-            _wp(360, ee_right[:3] + [0, 0, 0.05], ee_right[3:], 1),
-            _wp(400, ee_right[:3] + [0, 0, 0.05], ee_right[3:], 1),
+            waypoint(180, item + [0, 0, 0.15], pick, 0),  # lift
+            waypoint(230, above, pick, 0),  # over the drawer
+            waypoint(265, inside, pick, 0),  # lower in
+            waypoint(275, inside, pick, 1),  # release
+            waypoint(305, above, pick, 1),  # back out
+            waypoint(360, ee_right[:3] + [0, 0, 0.05], ee_right[3:], 1),
+            waypoint(400, ee_right[:3] + [0, 0, 0.05], ee_right[3:], 1),
         ]
         return left, right

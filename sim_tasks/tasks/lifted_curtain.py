@@ -20,8 +20,7 @@ import numpy as np
 from ..constants import TABLE
 from ..core import Task
 from ..geometry import quat_axis_angle, quat_mul
-from .aloha import _uniform_pose, _wp
-from .building_blocks import add_free_box, add_target_pad, set_inertia
+from .scene import add_free_box, add_target_pad, set_inertia, uniform_pose, waypoint
 
 __all__ = ["LiftedCurtain"]
 
@@ -70,7 +69,7 @@ class LiftedCurtain(Task):
         add_target_pad(spec, PAD)
 
     def sample_env_state(self, rng):
-        item = _uniform_pose(rng, (0.09, 0.14), (0.45, 0.55), z=HALF)
+        item = uniform_pose(rng, (0.09, 0.14), (0.45, 0.55), z=HALF)
         return np.concatenate([item, [rng.uniform(-0.09, -0.07), 0.0, rng.uniform(-0.2, -0.14),
                                       rng.uniform(0.45, 0.55)]])
 
@@ -101,25 +100,25 @@ class LiftedCurtain(Task):
         pick_right = quat_mul(ee_right[3:], quat_axis_angle([0, 1, 0], -60))
         pick_left = quat_mul(ee_left[3:], quat_axis_angle([0, 1, 0], 60))
         right = [
-            _wp(0, ee_right[:3], ee_right[3:], 0),
-            _wp(60, self._knob(bar_x, 0) + [0.04, 0, 0.05], pick_right, 1),  # beside the knob
-            _wp(90, self._knob(bar_x, 0) + [0.005, 0, 0.012], pick_right, 1),
-            _wp(105, self._knob(bar_x, 0) + [0.005, 0, 0.012], pick_right, 0),  # grasp it
+            waypoint(0, ee_right[:3], ee_right[3:], 0),
+            waypoint(60, self._knob(bar_x, 0) + [0.04, 0, 0.05], pick_right, 1),  # beside the knob
+            waypoint(90, self._knob(bar_x, 0) + [0.005, 0, 0.012], pick_right, 1),
+            waypoint(105, self._knob(bar_x, 0) + [0.005, 0, 0.012], pick_right, 0),  # grasp it
         ]
         # Swing the knob up along the curtain's arc, turning the gripper with it.
         # It swings towards the right arm, over the cube, so neither arm has to reach under the other.
         for i, deg in enumerate((-20, -40, -58, -70), start=1):
             a = np.deg2rad(deg)
             quat = quat_mul(quat_axis_angle([0, 1, 0], deg), pick_right)
-            right.append(_wp(105 + 20 * i, self._knob(bar_x, a) + [0.005, 0, 0.012], quat, 0))
-        right.append(_wp(350, right[-1].xyz, right[-1].quat, 0))  # hold it up
+            right.append(waypoint(105 + 20 * i, self._knob(bar_x, a) + [0.005, 0, 0.012], quat, 0))
+        right.append(waypoint(350, right[-1].xyz, right[-1].quat, 0))  # hold it up
         left = [
-            _wp(0, ee_left[:3], ee_left[3:], 0),
-            _wp(150, ee_left[:3] + [0.05, 0, -0.1], ee_left[3:], 0),  # wait low
-            _wp(195, item + [0, 0, 0.08], pick_left, 1),  # under the lifted curtain, over the cube
-            _wp(230, item + [0, 0, 0.015], pick_left, 1),
-            _wp(250, item + [0, 0, 0.015], pick_left, 0),  # grasp
-            _wp(270, item + [0, 0, 0.08], pick_left, 0),  # lift
+            waypoint(0, ee_left[:3], ee_left[3:], 0),
+            waypoint(150, ee_left[:3] + [0.05, 0, -0.1], ee_left[3:], 0),  # wait low
+            waypoint(195, item + [0, 0, 0.08], pick_left, 1),  # under the lifted curtain, over the cube
+            waypoint(230, item + [0, 0, 0.015], pick_left, 1),
+            waypoint(250, item + [0, 0, 0.015], pick_left, 0),  # grasp
+            waypoint(270, item + [0, 0, 0.08], pick_left, 0),  # lift
         ]
         if t < 275:
             return left, right
@@ -127,9 +126,9 @@ class LiftedCurtain(Task):
         grip = current["env_state"][:3] - current["mocap_left"][:3]
         drop = target + [0, 0, 0.006] - grip
         left += [
-            _wp(300, drop + [0, 0, 0.06], pick_left, 0),  # over the pad
-            _wp(322, drop, pick_left, 0),
-            _wp(330, drop, pick_left, 1),  # release
-            _wp(350, drop + [0, 0, 0.06], pick_left, 1),
+            waypoint(300, drop + [0, 0, 0.06], pick_left, 0),  # over the pad
+            waypoint(322, drop, pick_left, 0),
+            waypoint(330, drop, pick_left, 1),  # release
+            waypoint(350, drop + [0, 0, 0.06], pick_left, 1),
         ]
         return left, right

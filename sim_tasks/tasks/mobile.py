@@ -24,7 +24,7 @@ from gymnasium import spaces
 from ..constants import LEFT_FINGER, RIGHT_FINGER, TABLE
 from ..core import BimanualEnv, aloha_assets_dir, remove_scene_objects
 from .aloha import TransferCube
-from .building_blocks import set_inertia
+from .scene import set_inertia
 
 __all__ = ["MobileTransferCube", "MobileBimanualEnv"]
 

@@ -18,8 +18,7 @@ import numpy as np
 from ..constants import FINGERS, TABLE
 from ..core import Task
 from ..geometry import quat_axis_angle, quat_mul, yaw_quat
-from .aloha import _wp
-from .building_blocks import add_target_pad, set_inertia
+from .scene import add_target_pad, set_inertia, waypoint
 
 __all__ = ["StripTransfer"]
 
@@ -111,26 +110,26 @@ class StripTransfer(Task):
         # The fingertips sit ~5 cm below the mocap point at this pitch: pinch the strip with them.
         grasp = mid + [0.01, 0, 0.045]
         right = [
-            _wp(0, ee_right[:3], ee_right[3:], 0),
-            _wp(70, grasp + [0, 0, 0.06], pick, 1),
-            _wp(100, grasp, pick, 1),
-            _wp(120, grasp, pick, 0),
+            waypoint(0, ee_right[:3], ee_right[3:], 0),
+            waypoint(70, grasp + [0, 0, 0.06], pick, 1),
+            waypoint(100, grasp, pick, 1),
+            waypoint(120, grasp, pick, 0),
         ]
-        left = [_wp(0, ee_left[:3], ee_left[3:], 0), _wp(300, ee_left[:3], ee_left[3:], 0)]
+        left = [waypoint(0, ee_left[:3], ee_left[3:], 0), waypoint(300, ee_left[:3], ee_left[3:], 0)]
         if t < 120:
             return left, right
         over = target + (grasp - mid)  # the pinch point over the pad's centre
-        right.append(_wp(155, grasp + [0, 0, 0.16], pick, 0))  # lift: the strip hangs clear of the table
+        right.append(waypoint(155, grasp + [0, 0, 0.16], pick, 0))  # lift: the strip hangs clear of the table
         if t >= 170:
             # Re-planned with the strip hanging: centre where it really hangs (it slides in the grasp).
             segs = current["strip_segments"]
             offset = segs[:, :2].mean(0) - current["mocap_right"][:2]
             over = over - [*offset, 0] + [*(grasp - mid)[:2], 0]
         right += [
-            _wp(215, over + [0, 0, 0.16], pick, 0),  # over the pad
-            _wp(250, over + [0, 0, 0.005], pick, 0),  # lay it down
-            _wp(260, over + [0, 0, 0.005], pick, 1),  # release
-            _wp(285, over + [0, 0, 0.1], pick, 1),  # back off
-            _wp(300, over + [0, 0, 0.1], pick, 1),
+            waypoint(215, over + [0, 0, 0.16], pick, 0),  # over the pad
+            waypoint(250, over + [0, 0, 0.005], pick, 0),  # lay it down
+            waypoint(260, over + [0, 0, 0.005], pick, 1),  # release
+            waypoint(285, over + [0, 0, 0.1], pick, 1),  # back off
+            waypoint(300, over + [0, 0, 0.1], pick, 1),
         ]
         return left, right

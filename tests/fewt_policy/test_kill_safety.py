@@ -71,7 +71,8 @@ def test_killed_training_resumes_with_the_same_losses(tmp_path, moment):
         for _ in range(3):  # a checkpoint write lasts a fraction of a second: try to land in it
             shutil.rmtree(part, ignore_errors=True)
             proc = _start(*_train_args(data, part, 8))
-            caught = _kill_when(proc, lambda: any(part.glob(".last.safetensors.tmp*")))
+            # The write may finish between seeing its temporary and the kill landing: then try again.
+            caught = _kill_when(proc, lambda: any(part.glob(".last.safetensors.tmp*"))) and bool(_hidden(part))
             if caught:
                 break
         if not caught:  # what a kill in mid-write leaves: a torn temporary beside the last checkpoint
