@@ -34,9 +34,11 @@ __all__ = ["QuickstartConfig", "QuickstartPlan", "plan", "quickstart"]
 SCALE = "cpu"
 EVAL_SEED = 10_000
 # Measured on the project's 2-core CPU (docs/results.md), seconds per unit.
-RECORD_S_PER_EPISODE = 3.5  # TransferCube at 120x160, 2 workers
-TRAIN_S_PER_STEP = 0.21  # the cpu recipe at batch 8, bf16
-EVAL_S_PER_ROLLOUT = 5.0  # temporal ensembling, 2 workers
+# Measured by `make demo` on the project's 2-core CPU, 2026-12-15 (runs/quickstart/stages/*.json):
+# 50 episodes in 203 s, 6976 steps in 1663 s, 20 chunk-queue rollouts in 77 s.
+RECORD_S_PER_EPISODE = 4.1  # TransferCube at 120x160, 2 workers
+TRAIN_S_PER_STEP = 0.24  # the cpu recipe at batch 8, bf16, channels_last
+EVAL_S_PER_ROLLOUT = 4.0  # chunk queue, 2 workers
 REPORT_S = 60.0
 
 
@@ -90,7 +92,7 @@ def plan(budget_minutes: float, presets: tuple[str, ...] | None = None) -> Quick
     runs. 30 minutes: 50 episodes, FEWT alone for about 7k steps, 20 rollouts.
     """
     total = 60.0 * budget_minutes
-    episodes = int(min(50, max(2, total * 0.1 / RECORD_S_PER_EPISODE)))
+    episodes = int(min(50, max(2, total * 0.12 / RECORD_S_PER_EPISODE)))
     eval_episodes = int(min(50, max(2, total * 0.06 / EVAL_S_PER_ROLLOUT), 20 if budget_minutes < 90 else 50))
     recipe_steps = SCALES[SCALE].steps
 

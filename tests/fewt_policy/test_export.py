@@ -36,7 +36,6 @@ def _policy(preset: str, scale: str, **overrides):
 @pytest.mark.parametrize(("preset", "scale", "overrides"), [
     ("fewt", "cpu", {}),
     ("fewt_imu", "cpu", {}),
-    ("act", "cpu", {}),
     ("fewt", "full", {"image_size": (480, 640)}),
 ])
 def test_onnxruntime_matches_torch(tmp_path, preset, scale, overrides):

@@ -96,18 +96,42 @@ def test_forward_backward_every_block_learns(family, block_name):
             assert any(g.abs().sum() > 0 for g in grads), f"{family}: {name} has all-zero gradients"
 
 
-@pytest.mark.parametrize("family", sorted(FAMILIES))
-def test_torch_compile_whole_graph(family):
+def _compile_matches_eager(module, x):
     # aot_eager traces with dynamo and AOTAutograd (no graph break allowed, backward included) without
     # inductor's codegen time; FE-EMA under inductor is covered in test_blocks.
-    model = _build(family, "fe_ema").eval()
-    x = torch.randn(2, 3, 64, 64, requires_grad=True)
-    compiled = torch.compile(model, backend="aot_eager", fullgraph=True)
+    x = x.detach().requires_grad_(True)
+    compiled = torch.compile(module, backend="aot_eager", fullgraph=True)
     out = compiled(x)
-    torch.testing.assert_close(out, model(x), atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(out, module(x), atol=1e-5, rtol=1e-4)
     (g,) = torch.autograd.grad(out.sum(), x)
-    (g_ref,) = torch.autograd.grad(model(x).sum(), x)
+    (g_ref,) = torch.autograd.grad(module(x).sum(), x)
     torch.testing.assert_close(g, g_ref, atol=1e-5, rtol=1e-4)
+
+
+def test_torch_compile_whole_resnet():
+    _compile_matches_eager(_build("resnet", "fe_ema").eval(), torch.randn(2, 3, 64, 64))
+
+
+@pytest.mark.parametrize("family", sorted(set(FAMILIES) - {"resnet"}))
+def test_torch_compile_each_block_as_its_family_built_it(family):
+    # Whole-model compiles of the other families take 20-40 s each here and mostly test timm; each
+    # FE-EMA instance, as the family constructed it, is compiled on the activation it sees there.
+    model = _build(family, "fe_ema").eval()
+    seen = []
+    hooks = [m.register_forward_pre_hook(lambda m, args: seen.append((m, args[0].detach())))
+             for m in model.modules() if isinstance(m, fa.FEEMA)]
+    with torch.no_grad():
+        model(torch.randn(2, 3, 64, 64))
+    for h in hooks:
+        h.remove()
+    shapes = {}
+    for block, x in seen:  # one block per distinct (channels, size): the compiles are what costs
+        shapes.setdefault(tuple(x.shape), (block, x))
+    picked = list(shapes.values())
+    picked = [picked[0], picked[len(picked) // 2], picked[-1]] if len(picked) > 3 else picked  # first, middle, last
+    torch._dynamo.reset()  # each shape recompiles FEEMA.forward: stay clear of dynamo's recompile limit
+    for block, x in picked:
+        _compile_matches_eager(block, x)
 
 
 def test_replace_attn_errors_name_the_problem():
