@@ -10,7 +10,7 @@ an interrupted one restarts cleanly from its own checkpoints):
    alpha plot, a Grad-CAM panel, the FLOPs/params table and a rollout GIF of each policy.
 
 ``--budget-minutes`` sizes every stage from the measured costs below. The default 30 minutes
-trains FEWT alone (about 7k steps); ACT joins when the budget fits both at the recipe's full
+trains FEWT alone (about 6k steps); ACT joins when the budget fits both at the recipe's full
 length, and otherwise the report cites the ACT numbers of ``benchmarks/cpu_recipe.py``.
 """
 
