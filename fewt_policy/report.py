@@ -98,7 +98,7 @@ def _verdict(results: dict[str, dict]) -> str:
     text = (f"**Goal** (FEWT succeeds in at least {100 * DEMO_GOAL:.0f}% of at least 20 held-out rollouts): "
             f"{'met' if met else 'not met'}, {k}/{n}.")
     if not met:
-        text += (" What limits a 30-minute CPU run (training steps, resolution, the lift stage) and what the "
+        text += (" What limits a 30-minute CPU run (training steps, resolution, reaching the cube) and what the "
                  "full-length recipe reaches are measured in docs/results.md.")
     return text
 
