@@ -92,12 +92,11 @@ def _train_seconds(ckpt: dict, run_dir: Path) -> float | None:
 
 def evaluate_checkpoint(path: Path, preset: str, seed: int, episodes: int, workers: int, out: Path) -> dict:
     """Roll out one kept checkpoint and write its result JSON."""
+    from fewt_policy import make_config
     from fewt_policy.evaluate import EvalConfig, evaluate
     from fewt_policy.train import load_checkpoint
 
     ckpt = load_checkpoint(path)
-    from fewt_policy import make_config
-
     recipe = make_config(preset, "cpu")  # evaluated the recipe's way, whatever the checkpoint says
     r = evaluate(EvalConfig(ckpt=str(path), task=TASK, episodes=episodes, seed=EVAL_SEED, workers=workers,
                             temporal_ensemble_coeff=recipe.temporal_ensemble_coeff,

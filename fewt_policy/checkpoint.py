@@ -28,7 +28,7 @@ import torch
 
 from sim_tasks.atomic import atomic_write
 
-__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "save_checkpoint", "load_checkpoint"]
+__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "save_checkpoint", "load_checkpoint", "file_sha256"]
 
 CHECKPOINT_FORMAT = 2
 _LEGACY_FORMAT = 1
@@ -178,3 +178,14 @@ def _looks_like_safetensors(path: Path) -> bool:
         return False
     n = int.from_bytes(head[:8], "little")
     return head[8:9] == b"{" and 0 < n <= path.stat().st_size - 8
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """SHA-256 of a file's bytes (names a checkpoint in evaluation logs and exported models)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

@@ -301,7 +301,7 @@ def _add_eval(sub) -> None:
     from .evaluate import EvalConfig
 
     p = sub.add_parser("eval", help="roll out a checkpoint in a sim task")
-    _options(p, EvalConfig, ckpt={}, task=dict(required=True), episodes=dict(type=int), seed=dict(type=int),
+    _options(p, EvalConfig, ckpt={}, task={}, episodes=dict(type=int), seed=dict(type=int),
              workers=dict(type=int),
              video_dir=dict(flags=["--video"], metavar="DIR", help="write an mp4 of the first rollout here"),
              out=dict(help="JSON result path"),

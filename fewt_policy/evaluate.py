@@ -24,6 +24,7 @@ import torch
 
 from sim_tasks.atomic import atomic_write_text
 
+from .checkpoint import file_sha256
 from .constants import IMAGES, IMU, QPOS
 
 logger = logging.getLogger(__name__)
@@ -186,16 +187,6 @@ def _json_or_none(line: str) -> Any:
         return None
 
 
-def _digest(path: str) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _rollouts(cfg: EvalConfig, seeds: list[int], films: set[int], log: _RolloutLog,
               policy) -> list[dict[str, Any]]:
     """Every rollout of ``seeds``: from the log when done before (unless filmed), else run and logged."""
@@ -279,7 +270,7 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
                          f"{policy.config.chunk_size}")
     t0 = time.perf_counter()
     out = Path(cfg.out) if cfg.out else Path(cfg.ckpt).parent / f"eval_{cfg.task}_{cfg.seed}.json"
-    key = {"checkpoint_sha256": _digest(cfg.ckpt), "task": cfg.task,
+    key = {"checkpoint_sha256": file_sha256(cfg.ckpt), "task": cfg.task,
            "temporal_ensemble_coeff": cfg.temporal_ensemble_coeff, "n_action_steps": cfg.n_action_steps}
     log = _RolloutLog(out.with_name(f".{out.name}.rollouts.jsonl"), key)
     seeds = [cfg.seed + i for i in range(cfg.episodes)]

@@ -23,7 +23,6 @@ written atomically, and ``check`` compares onnxruntime with PyTorch on random ob
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -36,6 +35,7 @@ import torch
 
 from sim_tasks.atomic import atomic_write
 
+from .checkpoint import file_sha256
 from .constants import IMAGES, IMU, QPOS
 from .modeling_fewt import FEWTPolicy, InferenceGraph
 
@@ -131,14 +131,6 @@ def check_onnx(policy: FEWTPolicy, path: str | os.PathLike, samples: int = 2, se
     return float(np.abs(got - expected).max())
 
 
-def _sha256(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def export(cfg: ExportConfig) -> dict[str, Any]:
     """Load the checkpoint, export it, and (with ``check``) verify it with onnxruntime.
 
@@ -148,7 +140,7 @@ def export(cfg: ExportConfig) -> dict[str, Any]:
     from .train import load_policy
 
     policy = load_policy(cfg.ckpt)
-    path = export_onnx(policy, cfg.out, cfg.opset, metadata={"fewt_checkpoint_sha256": _sha256(cfg.ckpt)})
+    path = export_onnx(policy, cfg.out, cfg.opset, metadata={"fewt_checkpoint_sha256": file_sha256(cfg.ckpt)})
     result: dict[str, Any] = {"path": str(path), "bytes": path.stat().st_size, "inputs": input_names(policy),
                               "chunk": [policy.config.chunk_size, policy.config.action_dim]}
     if cfg.check:

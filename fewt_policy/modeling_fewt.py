@@ -562,6 +562,10 @@ class FEWTPolicy(nn.Module):
     def predict_action_chunk(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """Predict the chunk ``(B, K, A)`` in environment units, with z = 0."""
         self.validate(obs, training=False)
+        return self._chunk(obs)
+
+    def _chunk(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """z = 0, normalised inputs, denormalised chunk ``(B, K, A)``: the inference path, unchecked."""
         qpos, images, imu = self._prepare(obs)
         pred, _ = self.model(qpos, images, imu)
         return pred * self.actions_std + self.actions_mean
@@ -617,7 +621,6 @@ class InferenceGraph(nn.Module):
     def forward(self, qpos: torch.Tensor, images: torch.Tensor, imu: torch.Tensor | None = None) -> torch.Tensor:
         """``(B, S), (B, N, 3, H, W)[, (B, imu_dim)] -> (B, K, A)``."""
         if self.raw:
-            obs = {QPOS: qpos, IMAGES: images} | ({IMU: imu} if imu is not None else {})
-            qpos, images, imu = self.policy._prepare(obs)
+            return self.policy._chunk({QPOS: qpos, IMAGES: images} | ({IMU: imu} if imu is not None else {}))
         pred, _ = self.policy.model(qpos, images, imu)
-        return pred * self.policy.actions_std + self.policy.actions_mean if self.raw else pred
+        return pred

@@ -34,11 +34,11 @@ BENCHMARK_RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results" / "
 
 def _benchmark_rows(missing: list[str]) -> str:
     """Final-checkpoint rows of ``benchmarks/cpu_recipe.py`` for presets the run did not train."""
-    lines = []
-    for preset in missing:
-        from .presets import SCALES
+    from .presets import SCALES
 
-        finals = sorted((BENCHMARK_RESULTS / SCALES["cpu"].digest()).glob(f"{preset}_seed*_step*.json"))
+    study, lines = BENCHMARK_RESULTS / SCALES["cpu"].digest(), []
+    for preset in missing:
+        finals = sorted(study.glob(f"{preset}_seed*_step*.json"))
         if not finals:
             continue
         r = json.loads(finals[-1].read_text())

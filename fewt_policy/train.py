@@ -139,8 +139,6 @@ def _set_rng_state(state: Mapping[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-
-
 def same_training_config(saved: Mapping[str, Any], config: FEWTConfig) -> bool:
     """Whether a checkpoint's config trains exactly as ``config`` (fields added since it was written take
     their defaults; inference-only fields do not matter)."""

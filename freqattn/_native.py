@@ -178,8 +178,6 @@ def haar_idwt2_torch(y: torch.Tensor) -> torch.Tensor:
 
 def _forward(x: torch.Tensor) -> torch.Tensor:
     x = x.contiguous()
-    if not usable(x):
-        return haar_dwt2_torch(x)
     h, w = x.shape[-2:]
     y = torch.empty(x.shape[:-2] + (4, h // 2, w // 2), dtype=x.dtype, device=x.device)
     return _run("dwt2", x, y, x.numel() // (h * w), h // 2, w // 2)
@@ -187,17 +185,23 @@ def _forward(x: torch.Tensor) -> torch.Tensor:
 
 def _inverse(y: torch.Tensor) -> torch.Tensor:
     y = y.contiguous()
-    if not usable(y):
-        return haar_idwt2_torch(y)
     h2, w2 = y.shape[-2:]
     x = torch.empty(y.shape[:-3] + (2 * h2, 2 * w2), dtype=y.dtype, device=y.device)
     return _run("idwt2", y, x, y.numel() // (4 * h2 * w2), h2, w2)
 
 
+def _transform(x: torch.Tensor, inverse: bool) -> torch.Tensor:
+    """A gradient's or tangent's transform: the kernel when :func:`usable` allows, else the torch ops."""
+    x = x.contiguous()
+    if usable(x):
+        return _HaarTransform.apply(x, inverse)
+    return haar_idwt2_torch(x) if inverse else haar_dwt2_torch(x)
+
+
 class _HaarTransform(torch.autograd.Function):
     # The Haar transform is linear and orthogonal: its tangent map is itself and its gradient
-    # (the adjoint) is the other direction. Every direction re-checks :func:`usable` on its own
-    # input (a gradient or tangent may be a functorch wrapper, another dtype or non-contiguous).
+    # (the adjoint) is the other direction. The forward input was checked by the caller; a gradient
+    # or tangent is checked again (it may be a functorch wrapper, or arrive inside disabled()).
     @staticmethod
     def forward(x, inverse: bool):
         return _inverse(x) if inverse else _forward(x)
@@ -208,11 +212,11 @@ class _HaarTransform(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad):
-        return _HaarTransform.apply(grad, not ctx.inverse), None
+        return _transform(grad, not ctx.inverse), None
 
     @staticmethod
     def jvp(ctx, tangent, _):
-        return _inverse(tangent) if ctx.inverse else _forward(tangent)
+        return _transform(tangent, ctx.inverse)
 
 
 def haar_dwt2(x: torch.Tensor) -> torch.Tensor:

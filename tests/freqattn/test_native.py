@@ -109,15 +109,16 @@ def test_torch_fallback_is_the_kernels_arithmetic(dtype):
                                rtol=0)
 
 
-def test_backward_rechecks_its_gradient():
-    # A non-contiguous float64 gradient through a float32-free path: the kernel must not see it raw.
+def test_backward_rechecks_its_gradient(monkeypatch):
+    # The forward runs the kernel; the backward runs where the kernel is turned away (disabled()),
+    # so it must take the torch ops: a kernel call in the backward fails the test.
     x = torch.randn(2, 3, 6, 4, dtype=torch.float64, requires_grad=True)
     y = fa.DWT2d()(x)
-    g = torch.randn(y.shape[::-1], dtype=torch.float64).permute(*reversed(range(y.dim())))
-    assert not g.is_contiguous()
-    (gx,) = torch.autograd.grad(y, x, g)
+    g = torch.randn(y.shape, dtype=torch.float64)
     with _native.disabled():
         (ref,) = torch.autograd.grad(fa.DWT2d()(x), x, g)
+        monkeypatch.setattr(_native, "_run", lambda *a: pytest.fail("the backward called the kernel"))
+        (gx,) = torch.autograd.grad(y, x, g)
     torch.testing.assert_close(gx, ref)
 
 
