@@ -31,6 +31,18 @@ xml = "<mujoco><worldbody><light pos='0 0 1'/><geom size='0.1'/></worldbody></mu
 physics = dm_mujoco.Physics.from_xml_string(xml)
 assert physics.render(32, 32).std() >= 0
 """
+# What a LeRobot user's script does: LeRobot's ACT policy (torch) and LeRobot's own env factory
+# (gym_aloha, rendering), then our tasks, then a compiled function.
+LEROBOT = """
+import torch
+from lerobot.envs.configs import AlohaEnv
+from lerobot.envs.factory import make_env
+from lerobot.policies.act.modeling_act import ACTPolicy
+vec = make_env(AlohaEnv(task="AlohaTransferCube-v0"), n_envs=1)["aloha"][0]
+obs, _ = vec.reset(seed=0)
+assert obs["pixels"]["top"].std() > 0
+vec.close()
+"""
 COMPILE = """
 import torch
 f = torch.compile(lambda x: torch.sin(x) * 2 + 1)
@@ -42,7 +54,7 @@ ORDERS = {
     "dm_control renders, then sim_tasks": RENDER_DM_CONTROL + RENDER_SIM_TASKS + COMPILE,
     "sim_tasks, then gym_aloha, then torch.compile": RENDER_SIM_TASKS + RENDER_GYM_ALOHA + COMPILE,
     "torch.compile after rendering": "import torch\n" + RENDER_SIM_TASKS + COMPILE,
-    "lerobot, gym_aloha and sim_tasks": "import lerobot\n" + RENDER_GYM_ALOHA + RENDER_SIM_TASKS,
+    "lerobot (policy and env factory), then sim_tasks, then torch.compile": LEROBOT + RENDER_SIM_TASKS + COMPILE,
 }
 
 
