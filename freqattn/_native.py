@@ -5,14 +5,17 @@ depthwise stride-2 convolution costs about three passes on a CPU (oneDNN reorder
 output), and elementwise butterflies over strided views about as many. ``freqattn/csrc/haar.c``
 does it in one pass (``docs/benchmarks.md``: about 1.2x ``clone()``).
 
-It is used for float32/float64 contiguous CPU tensors in eager mode only (autograd, double
-backward and forward-mode AD included); everything else (``torch.compile``, ``torch.jit``
-tracing, ONNX export, fvcore's counting, ``torch.func`` transforms, other dtypes and devices,
-channels_last) takes the convolution path, which is exact too. The library is built with
-the system C compiler (``$CC``, else ``cc``/``gcc``/``clang``; about half a second) into
-``$FREQATTN_CACHE_DIR`` (default ``~/.cache/freqattn``), written to a temporary file and renamed,
-so concurrent first uses are safe. Without a compiler, or with ``FREQATTN_NATIVE=0``, the
-convolution path is used for everything.
+The kernel is registered as two ``torch.library`` ops, ``freqattn::haar_dwt2`` and
+``freqattn::haar_idwt2``, each with a fake implementation, a gradient (the other direction), a
+vmap rule, and forward-mode AD through :class:`_HaarTransform`. Eager mode and ``torch.compile``
+(one opaque node) call them for contiguous float32/float64 CPU tensors; the op runs the kernel on
+the real tensors and the same arithmetic in PyTorch ops for anything else. TorchScript tracing
+(fvcore's counting), ONNX export and ``disabled()`` take the plain PyTorch paths, as do other
+dtypes, devices and channels_last. The library is built with the system C compiler (``$CC``, else
+``cc``/``gcc``/``clang``; about half a second) into ``$FREQATTN_CACHE_DIR`` (default
+``~/.cache/freqattn``), written to a temporary file and renamed, so concurrent first uses are safe.
+Without a compiler, or with ``FREQATTN_NATIVE=0``, nothing calls the ops (the convolution path is
+used for everything) and an op called directly computes with PyTorch ops.
 """
 
 from __future__ import annotations
@@ -112,39 +115,23 @@ def disabled():
         _disabled -= 1
 
 
+@torch.compiler.assume_constant_result  # dynamo reads the answer, it does not trace the build
 def available() -> bool:
     """Whether the compiled kernel can be used in this process (builds it on the first call)."""
     return _library() is not None
 
 
-def _functorch_wrapped(x: torch.Tensor) -> bool:
-    """Whether ``x`` is a ``torch.func`` (vmap, grad, jvp) wrapper; True when PyTorch cannot tell us.
-
-    The check is a private PyTorch function: if a release renames it, the kernel is not used for
-    any tensor (the convolution path is always right), rather than every Haar call failing.
-    """
-    check = getattr(getattr(torch._C, "_functorch", None), "is_functorch_wrapped_tensor", None)
-    return True if check is None else bool(check(x))
-
-
 def usable(x: torch.Tensor) -> bool:
-    """Whether ``x`` may take the compiled path: a plain contiguous float32/float64 CPU tensor, eager mode.
+    """Whether ``x`` takes the ``freqattn::haar_dwt2`` op: a contiguous float32/float64 CPU tensor.
 
-    The cheap, public checks come first: under ``torch.compile``, tracing or ONNX export, and with
-    ``FREQATTN_NATIVE=0``, nothing else is consulted (so dynamo never meets the private functorch check
-    and compiles FE-EMA without a graph break).
+    In eager mode and under ``torch.compile`` (where the op is one opaque node with a fake
+    implementation, and runs the kernel on the real tensors). TorchScript tracing (fvcore's counts),
+    ONNX export and ``disabled()`` take the plain PyTorch paths instead. ``torch.func`` transforms
+    need no check here: the dispatcher unwraps their tensors before the op's kernel sees them.
     """
-    if _disabled or torch.compiler.is_compiling() or torch.jit.is_tracing() or torch.jit.is_scripting():
+    if _disabled or torch.jit.is_tracing() or torch.jit.is_scripting() or torch.onnx.is_in_onnx_export():
         return False
-    if torch.onnx.is_in_onnx_export() or not available():
-        return False
-    return (
-        type(x) is torch.Tensor  # not a FakeTensor or another subclass
-        and x.device.type == "cpu"
-        and x.dtype in _SUFFIX
-        and x.is_contiguous()
-        and not _functorch_wrapped(x)  # vmap, torch.func.grad
-    )
+    return x.device.type == "cpu" and x.dtype in _SUFFIX and x.is_contiguous() and available()
 
 
 def _run(kind: str, src: torch.Tensor, dst: torch.Tensor, planes: int, h2: int, w2: int) -> torch.Tensor:
@@ -177,57 +164,102 @@ def haar_idwt2_torch(y: torch.Tensor) -> torch.Tensor:
 
 
 def _forward(x: torch.Tensor) -> torch.Tensor:
-    x = x.contiguous()
     h, w = x.shape[-2:]
     y = torch.empty(x.shape[:-2] + (4, h // 2, w // 2), dtype=x.dtype, device=x.device)
     return _run("dwt2", x, y, x.numel() // (h * w), h // 2, w // 2)
 
 
 def _inverse(y: torch.Tensor) -> torch.Tensor:
-    y = y.contiguous()
     h2, w2 = y.shape[-2:]
     x = torch.empty(y.shape[:-3] + (2 * h2, 2 * w2), dtype=y.dtype, device=y.device)
     return _run("idwt2", y, x, y.numel() // (4 * h2 * w2), h2, w2)
 
 
-def _transform(x: torch.Tensor, inverse: bool) -> torch.Tensor:
-    """A gradient's or tangent's transform: the kernel when :func:`usable` allows, else the torch ops."""
-    x = x.contiguous()
-    if usable(x):
-        return _HaarTransform.apply(x, inverse)
-    return haar_idwt2_torch(x) if inverse else haar_dwt2_torch(x)
+def _kernel_applies(x: torch.Tensor) -> bool:
+    # The op's kernels get real tensors (never a fake, a functorch wrapper or a tracer), so only
+    # the tensor itself and disabled() decide.
+    return not _disabled and x.device.type == "cpu" and x.dtype in _SUFFIX and x.is_contiguous() and available()
+
+
+# The two directions as torch.library ops: torch.compile and torch.export see one node each (shape
+# from the fake implementation), torch.func and autograd use the registered rules, and the kernel
+# runs where it applies at run time, else the same arithmetic in PyTorch ops (any device or dtype).
+@torch.library.custom_op("freqattn::haar_dwt2", mutates_args=())
+def _dwt2_op(x: torch.Tensor) -> torch.Tensor:
+    return _forward(x) if _kernel_applies(x) else haar_dwt2_torch(x)
+
+
+@torch.library.custom_op("freqattn::haar_idwt2", mutates_args=())
+def _idwt2_op(y: torch.Tensor) -> torch.Tensor:
+    return _inverse(y) if _kernel_applies(y) else haar_idwt2_torch(y).contiguous()
+
+
+@_dwt2_op.register_fake
+def _(x):
+    h, w = x.shape[-2:]
+    return x.new_empty(x.shape[:-2] + (4, h // 2, w // 2))
+
+
+@_idwt2_op.register_fake
+def _(y):
+    h2, w2 = y.shape[-2:]
+    return y.new_empty(y.shape[:-3] + (2 * h2, 2 * w2))
+
+
+def _register_rules(op, other) -> None:
+    # The Haar transform is linear and orthogonal: its gradient (the adjoint) is the other
+    # direction, and it acts on the trailing axes, so a vmapped batch axis can go in front.
+    op.register_autograd(lambda ctx, grad: other(grad), setup_context=lambda ctx, inputs, output: None)
+
+    def vmap(info, in_dims, x):
+        (dim,) = in_dims
+        return (op(x), None) if dim is None else (op(x.movedim(dim, 0)), 0)
+
+    op.register_vmap(vmap)
+
+
+_register_rules(_dwt2_op, _idwt2_op)
+_register_rules(_idwt2_op, _dwt2_op)
 
 
 class _HaarTransform(torch.autograd.Function):
-    # The Haar transform is linear and orthogonal: its tangent map is itself and its gradient
-    # (the adjoint) is the other direction. The forward input was checked by the caller; a gradient
-    # or tangent is checked again (it may be a functorch wrapper, or arrive inside disabled()).
+    # custom_op has no forward-mode AD rule and its generated autograd rule is refused inside
+    # torch.func.grad, so the ops are applied through this Function: the tangent map is the
+    # transform itself (linear) and the gradient is the other direction (orthogonal).
     @staticmethod
     def forward(x, inverse: bool):
-        return _inverse(x) if inverse else _forward(x)
+        return _idwt2_op(x) if inverse else _dwt2_op(x)
+
+    @staticmethod
+    def vmap(info, in_dims, x, inverse):
+        dim = in_dims[0]
+        x = x if dim is None else x.movedim(dim, 0)  # the transform acts on the trailing axes
+        return _HaarTransform.apply(x, inverse), (None if dim is None else 0)
 
     @staticmethod
     def setup_context(ctx, inputs, output):
         ctx.inverse = inputs[1]
 
+    # Gradients and tangents go through this Function again (not the bare ops), so that double
+    # backward and nested torch.func transforms keep a rule that functorch accepts.
     @staticmethod
     def backward(ctx, grad):
-        return _transform(grad, not ctx.inverse), None
+        return _HaarTransform.apply(grad.contiguous(), not ctx.inverse), None
 
     @staticmethod
     def jvp(ctx, tangent, _):
-        return _transform(tangent, ctx.inverse)
+        return _HaarTransform.apply(tangent.contiguous(), ctx.inverse)
 
 
 def haar_dwt2(x: torch.Tensor) -> torch.Tensor:
-    """Haar bands of ``x`` ``(..., H, W)`` (H, W even) as ``(..., 4, H/2, W/2)``; check :func:`usable` first."""
+    """Haar bands of ``x`` ``(..., H, W)`` (H, W even) as ``(..., 4, H/2, W/2)`` (``freqattn::haar_dwt2``)."""
     if x.dim() < 2 or x.shape[-2] % 2 or x.shape[-1] % 2:
         raise ValueError(f"haar_dwt2 needs even H and W; got shape {tuple(x.shape)}")
     return _HaarTransform.apply(x, False)
 
 
 def haar_idwt2(y: torch.Tensor) -> torch.Tensor:
-    """Inverse of :func:`haar_dwt2`: ``(..., 4, h, w)`` to ``(..., 2h, 2w)``."""
+    """Inverse of :func:`haar_dwt2`: ``(..., 4, h, w)`` to ``(..., 2h, 2w)`` (``freqattn::haar_idwt2``)."""
     if y.dim() < 3 or y.shape[-3] != 4:
         raise ValueError(f"haar_idwt2 expects stacked bands (..., 4, h, w); got shape {tuple(y.shape)}")
     return _HaarTransform.apply(y, True)

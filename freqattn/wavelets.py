@@ -302,9 +302,9 @@ def _dwt2_stacked(x: torch.Tensor, name: str, mode: str) -> torch.Tensor:
     lw, rw, ow = _pads(w, flen, mode)
     flat = _extend(_extend(flat, -2, lh, rh, mode), -1, lw, rw, mode)
     if _is_haar(name) and _native.usable(flat):
-        y = _native.haar_dwt2(flat)  # (N, C, 4, H', W'), one pass (see freqattn._native)
+        y = _native.haar_dwt2(flat)  # (N, C, 4, H', W'): the freqattn::haar_dwt2 op, one pass
     elif _is_haar(name) and torch.compiler.is_compiling():
-        y = _native.haar_dwt2_torch(flat)  # (N, C, 4, H', W'), fused by inductor
+        y = _native.haar_dwt2_torch(flat)  # (N, C, 4, H', W'), fused by inductor (bf16, GPU)
     else:
         channels = flat.shape[1]
         kernels = _kernels(name, False, flat, channels)  # (4C, 1, F, F)

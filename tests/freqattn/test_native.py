@@ -42,18 +42,43 @@ def test_native_path_is_taken_only_where_it_applies(monkeypatch):
     if not _native.available():
         pytest.skip("no compiled kernel here")
     calls = []
-    real = _native.haar_dwt2
-    monkeypatch.setattr(_native, "haar_dwt2", lambda x: calls.append(x.shape) or real(x))
+    real = _native._run
+    monkeypatch.setattr(_native, "_run", lambda kind, src, *a: calls.append(kind) or real(kind, src, *a))
     x = torch.randn(2, 4, 8, 10)
     fa.DWT2d()(x)
-    assert len(calls) == 1
+    assert calls == ["dwt2"]
     fa.DWT2d()(x.to(memory_format=torch.channels_last))  # channels_last: the convolution path
     fa.DWT2d()(x.half())  # half precision: the convolution path
     fa.DWT2d("db2")(x)  # not Haar
     torch.jit.trace(fa.DWT2d(), x, check_trace=False)  # tracing (fvcore, the TorchScript ONNX exporter)
     with _native.disabled():
         fa.DWT2d()(x)
-    assert len(calls) == 1
+        torch.ops.freqattn.haar_dwt2(x)  # called directly: the op's PyTorch arithmetic
+    assert calls == ["dwt2"]
+
+
+@pytest.mark.parametrize("op, shape", [("haar_dwt2", (2, 3, 6, 8)), ("haar_idwt2", (2, 3, 4, 3, 4))])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.bfloat16])
+def test_ops_are_registered_for_compile_export_and_autograd(op, shape, dtype):
+    # torch.library's own check: schema, fake implementation, autograd registration, dispatch.
+    x = torch.randn(*shape, dtype=dtype, requires_grad=dtype != torch.bfloat16)
+    torch.library.opcheck(getattr(torch.ops.freqattn, op).default, (x,))
+
+
+def test_ops_compile_as_one_node_and_run_the_kernel(monkeypatch):
+    if not _native.available():
+        pytest.skip("no compiled kernel here")
+    calls = []
+    real = _native._run
+    monkeypatch.setattr(_native, "_run", lambda kind, src, *a: calls.append(kind) or real(kind, src, *a))
+    x = torch.randn(2, 3, 8, 6)
+    dwt, idwt = fa.DWT2d(), fa.IDWT2d()
+    f = torch.compile(lambda t: idwt(dwt(t) * 2), backend="aot_eager", fullgraph=True)
+    torch.testing.assert_close(f(x), 2 * x)
+    assert calls == ["dwt2", "idwt2"]  # the compiled graph calls the kernel on the real tensors
+    exported = torch.export.export(fa.DWT2d(), (x,))
+    targets = {str(n.target) for n in exported.graph.nodes if n.op == "call_function"}
+    assert "freqattn.haar_dwt2.default" in targets, targets
 
 
 @pytest.mark.parametrize("dtype, atol", [(torch.float32, 1e-6), (torch.float64, 1e-12)])
@@ -120,9 +145,3 @@ def test_backward_rechecks_its_gradient(monkeypatch):
         monkeypatch.setattr(_native, "_run", lambda *a: pytest.fail("the backward called the kernel"))
         (gx,) = torch.autograd.grad(y, x, g)
     torch.testing.assert_close(gx, ref)
-
-
-def test_private_functorch_check_missing_means_no_kernel(monkeypatch):
-    monkeypatch.delattr(torch._C._functorch, "is_functorch_wrapped_tensor")
-    assert not _native.usable(torch.randn(2, 4, 4))
-    torch.testing.assert_close(fa.DWT2d()(torch.ones(1, 2, 2)).flatten()[0], torch.tensor(2.0))
