@@ -19,7 +19,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import mujoco
@@ -38,6 +38,9 @@ from .constants import (
     unnormalize_gripper_position,
 )
 from .egl_guard import guard_triton
+
+if TYPE_CHECKING:
+    from .scripted import EEPlan
 from .geometry import quat_conj, quat_mul, quat_rotate
 
 logger = logging.getLogger(__name__)
@@ -174,6 +177,14 @@ class Task(ABC):
     def replan_info(self, env: BimanualEnv) -> dict[str, np.ndarray]:
         """Extra state for re-planning (e.g. body positions); merged into ``current``."""
         return {}
+
+    def scripted_plan(self, seed: int, env_state: np.ndarray | None = None) -> EEPlan | None:
+        """A task whose demonstration is not one end-effector rollout of :meth:`waypoints` returns it here.
+
+        ``None`` (the default) lets :func:`sim_tasks.scripted.plan_episode` roll :meth:`waypoints`
+        out in the end-effector scene.
+        """
+        return None
 
     @abstractmethod
     def waypoints(

@@ -14,9 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .constants import DT
 from .core import BimanualEEEnv, BimanualEnv, Task, env_for, interpolate
-from .geometry import quat_mul, yaw_quat
 
 logger = logging.getLogger(__name__)
 
@@ -60,8 +58,9 @@ def plan_episode(task: Task, seed: int, env_state: np.ndarray | None = None) -> 
     e.g. the exact pose of an object in its gripper, which a grasp replayed through joint position
     control does not reproduce to the millimetre.
     """
-    if task.mobile:
-        return _plan_mobile(task, seed)
+    plan = task.scripted_plan(seed, env_state)
+    if plan is not None:  # the task plans for itself (e.g. a drive, then a static task's plan)
+        return plan
     env = BimanualEEEnv(task, cameras=(), terminate_on_success=False)
     try:
         obs, info = env.reset(seed=seed, options=None if env_state is None else {"env_state": env_state})
@@ -96,42 +95,6 @@ def _replay_to(task: Task, env_state: np.ndarray, actions: list[np.ndarray]) -> 
     for action in actions:
         env.step(action)
     return env
-
-
-def _plan_mobile(task: Task, seed: int) -> EEPlan:
-    """Drive the base to the table with a smooth velocity profile, then plan the arms as in the static task.
-
-    The arm motion is TransferCube's end-effector plan for the cube's pose relative to where the
-    base actually stopped, so a small stopping error does not spoil the grasp.
-    """
-    from .tasks.aloha import TransferCube
-
-    env = env_for(task, cameras=(), terminate_on_success=False)
-    try:
-        obs, info = env.reset(seed=seed)
-        env_state = info["env_state"]
-        hold = obs["qpos"].copy()
-        hold[6] = hold[13] = 0.0  # grippers commanded closed, as at the start of the static plan
-        duration = task.drive_steps * DT
-        v_max = 2 * task.start_offset / duration  # sin^2 profile: its integral is v_max * duration / 2
-        drive = []
-        for t in range(task.drive_steps):
-            v = v_max * np.sin(np.pi * (t + 0.5) / task.drive_steps) ** 2
-            action = np.concatenate([hold, [v, 0.0]])
-            drive.append(action)
-            obs, _, _, _, info = env.step(action)
-        x, y, yaw = info["base_pose"]
-        cube = info["env_state"]
-        c, s = np.cos(-yaw), np.sin(-yaw)
-        dx, dy = cube[0] - x, cube[1] - y
-        relative = np.concatenate([[c * dx - s * dy, s * dx + c * dy, cube[2]],
-                                   quat_mul(yaw_quat(np.degrees(-yaw)), cube[3:7])])
-    finally:
-        env.close()
-    arms = plan_episode(TransferCube(), seed, env_state=relative)
-    still = np.zeros((len(arms.joint_actions), 2))
-    actions = np.concatenate([np.asarray(drive), np.concatenate([arms.joint_actions, still], axis=1)])
-    return EEPlan(seed, env_state, actions, arms.max_stage)
 
 
 def replay_episode(task: Task, plan: EEPlan, cameras=("top",), image_size=(480, 640)) -> Episode:

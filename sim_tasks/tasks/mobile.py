@@ -21,8 +21,9 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from ..constants import LEFT_FINGER, RIGHT_FINGER, TABLE
-from ..core import BimanualEnv, aloha_assets_dir, remove_scene_objects
+from ..constants import DT, LEFT_FINGER, RIGHT_FINGER, TABLE
+from ..core import BimanualEnv, aloha_assets_dir, env_for, remove_scene_objects
+from ..geometry import quat_mul, yaw_quat
 from .aloha import TransferCube
 from .scene import set_inertia
 
@@ -83,6 +84,46 @@ class MobileTransferCube(TransferCube):
         spec.add_sensor(name="imu_acc", type=mujoco.mjtSensor.mjSENS_ACCELEROMETER,
                         objtype=mujoco.mjtObj.mjOBJ_SITE, objname="imu")
         return spec
+
+    def scripted_plan(self, seed: int, env_state: np.ndarray | None = None):
+        """Drive the base to the table with a smooth velocity profile, then plan the arms as in TransferCube.
+
+        The arm motion is TransferCube's end-effector plan for the cube's pose relative to where the
+        base actually stopped, so a small stopping error does not spoil the grasp.
+        """
+        from ..scripted import EEPlan, plan_episode
+
+        if env_state is not None:
+            raise ValueError(f"{self.name} samples its own start state from the seed; got env_state={env_state!r}")
+        drive, env_state, relative = self._drive(seed)
+        arms = plan_episode(TransferCube(), seed, env_state=relative)
+        still = np.zeros((len(arms.joint_actions), 2))
+        actions = np.concatenate([drive, np.concatenate([arms.joint_actions, still], axis=1)])
+        return EEPlan(seed, env_state, actions, arms.max_stage)
+
+    def _drive(self, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The drive (``(drive_steps, 16)`` actions), the start state, and the cube's pose in the base frame."""
+        env = env_for(self, cameras=(), terminate_on_success=False)
+        try:
+            obs, info = env.reset(seed=seed)
+            env_state = info["env_state"]
+            hold = obs["qpos"].copy()
+            hold[6] = hold[13] = 0.0  # grippers commanded closed, as at the start of the static plan
+            v_max = 2 * self.start_offset / (self.drive_steps * DT)  # sin^2 profile: its integral is v_max * T / 2
+            drive = []
+            for t in range(self.drive_steps):
+                v = v_max * np.sin(np.pi * (t + 0.5) / self.drive_steps) ** 2
+                drive.append(np.concatenate([hold, [v, 0.0]]))
+                obs, _, _, _, info = env.step(drive[-1])
+            x, y, yaw = info["base_pose"]
+            cube = info["env_state"]
+        finally:
+            env.close()
+        c, s = np.cos(-yaw), np.sin(-yaw)
+        dx, dy = cube[0] - x, cube[1] - y
+        relative = np.concatenate([[c * dx - s * dy, s * dx + c * dy, cube[2]],
+                                   quat_mul(yaw_quat(np.degrees(-yaw)), cube[3:7])])
+        return np.asarray(drive), env_state, relative
 
     def stage(self, env) -> int:
         # Note: TransferCube's stages, with contacts checked in either order: this scene's geom order
