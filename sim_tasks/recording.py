@@ -9,6 +9,7 @@ the missing ones. The same seed always gives the identical episode.
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import time
@@ -157,48 +158,25 @@ def record(cfg: RecordConfig) -> RecordSummary:
     t0 = time.perf_counter()
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    for stale in out.glob(".*seed_*.hdf5*"):  # staging files (and their write temporaries) of an interrupted run
-        stale.unlink()
+    _remove_staging(out)  # an interrupted run's
     task = make_task(cfg.task)
     kept = _existing(cfg)
     missing = [i for i in range(cfg.episodes) if i not in kept]
     next_seed = max([cfg.seed - 1, *kept.values()]) + 1
     summary = RecordSummary(cfg.task, cfg.episodes, task.episode_len, 0, 0, kept=len(kept))
-    budget = cfg.max_tries * max(len(missing), 1)
+    seeds = iter(range(next_seed, next_seed + cfg.max_tries * max(len(missing), 1)))
     bar = tqdm(total=cfg.episodes, initial=len(kept), desc=f"record {cfg.task}", unit="ep", disable=not cfg.progress)
-    args = (str(out), cfg.cameras, cfg.image_size, cfg.compression)
-    seeds = iter(range(next_seed, next_seed + budget))
     try:
+        collect = functools.partial(_collect, missing=missing, summary=summary, bar=bar, cfg=cfg)
+        job = functools.partial(_record_seed, cfg.task, out=str(out), cameras=cfg.cameras, image_size=cfg.image_size,
+                                compression=cfg.compression)
         if cfg.workers == 1:
-            for s in seeds:
-                if not missing:
-                    break
-                _collect(_record_seed(cfg.task, s, *args), missing, summary, bar, cfg)
+            _run_serial(job, seeds, missing, collect)
         else:
-            import multiprocessing as mp
-
-            # A sliding window of seeds in flight, consumed in seed order, so the result does not
-            # depend on the number of workers and no seed past the last one needed is scripted.
-            with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn")) as pool:
-                pending: deque = deque()
-
-                def submit() -> None:
-                    s = next(seeds, None)
-                    if s is not None:
-                        pending.append(pool.submit(_record_seed, cfg.task, s, *args))
-
-                for _ in range(2 * cfg.workers):
-                    submit()
-                while pending and missing:
-                    _collect(pending.popleft().result(), missing, summary, bar, cfg)
-                    if missing:
-                        submit()
-                for f in pending:
-                    f.cancel()
+            _run_parallel(job, seeds, missing, collect, cfg.workers)
     finally:
         bar.close()
-        for stale in out.glob(".*seed_*.hdf5*"):
-            stale.unlink()
+        _remove_staging(out)
     if missing:
         raise RuntimeError(
             f"{cfg.task}: only {cfg.episodes - len(missing)} of {cfg.episodes} episodes after {summary.tried} seeds "
@@ -208,6 +186,41 @@ def record(cfg: RecordConfig) -> RecordSummary:
     summary.seconds = time.perf_counter() - t0
     logger.info(summary.format())
     return summary
+
+
+def _remove_staging(out: Path) -> None:
+    for stale in out.glob(".*seed_*.hdf5*"):  # staging files and their write temporaries
+        stale.unlink()
+
+
+def _run_serial(job, seeds, missing: list[int], collect) -> None:
+    for s in seeds:
+        if not missing:
+            break
+        collect(job(s))
+
+
+def _run_parallel(job, seeds, missing: list[int], collect, workers: int) -> None:
+    import multiprocessing as mp
+
+    # A sliding window of seeds in flight, consumed in seed order, so the result does not depend on
+    # the number of workers and no seed past the last one needed is scripted.
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        pending: deque = deque()
+
+        def submit() -> None:
+            s = next(seeds, None)
+            if s is not None:
+                pending.append(pool.submit(job, s))
+
+        for _ in range(2 * workers):
+            submit()
+        while pending and missing:
+            collect(pending.popleft().result())
+            if missing:
+                submit()
+        for f in pending:
+            f.cancel()
 
 
 def _collect(result: tuple[int, bool, int, str], missing: list[int], summary: RecordSummary, bar,
