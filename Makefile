@@ -11,11 +11,12 @@ export MUJOCO_GL ?= egl
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 
-$(STAMP): $(BIN)/python pyproject.toml
+$(STAMP): $(BIN)/python pyproject.toml integrations/lerobot_policy_fewt/pyproject.toml
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet torch==2.14.1 torchvision==0.29.1
 	$(BIN)/pip install --quiet -e ".[dev]"
 	$(BIN)/pip install --quiet --no-deps lerobot==0.4.4  # its torch pin excludes ours: pyproject's lerobot extra
+	$(BIN)/pip install --quiet --no-deps -e integrations/lerobot_policy_fewt
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -184,6 +184,14 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_convert(args: argparse.Namespace) -> int:
+    from .lerobot_io import ConvertConfig, convert_to_lerobot
+
+    cfg = _config(ConvertConfig, args)
+    print(f"LeRobotDataset: {convert_to_lerobot(cfg)} (--dataset.repo_id={cfg.repo_id} --dataset.root=...)")
+    return 0
+
+
 def _cmd_flops(args: argparse.Namespace) -> int:
     from .analysis.flops_table import format_cost_table, policy_costs, write_cost_tables
 
@@ -256,10 +264,11 @@ def _add_train(sub) -> None:
     from .presets import PRESETS, SCALES
     from .train import TrainConfig
 
-    p = sub.add_parser("train", help="train a preset on ACT-layout HDF5 episodes")
+    p = sub.add_parser("train", help="train a preset on ACT-layout HDF5 episodes or a LeRobotDataset")
     recipe = "; ".join(f"{k}: {v.description}" for k, v in SCALES.items())
     _options(p, TrainConfig,
-             data=dict(help="directory of episode_*.hdf5"), preset=dict(choices=sorted(PRESETS)),
+             data=dict(help="directory of episode_*.hdf5, or a LeRobotDataset root"),
+             preset=dict(choices=sorted(PRESETS)),
              scale=dict(choices=sorted(SCALES), help=recipe),
              steps=dict(type=int, help="gradient steps (default: the scale's recipe)"), out={}, seed=dict(type=int),
              batch_size=dict(type=int), val_every=dict(type=int), save_every=dict(type=int),
@@ -322,6 +331,15 @@ def _add_export(sub) -> None:
     p.set_defaults(func=_cmd_export)
 
 
+def _add_convert(sub) -> None:
+    from .lerobot_io import ConvertConfig
+
+    p = sub.add_parser("convert", help="write ACT-layout HDF5 episodes as a LeRobotDataset (v3.0, LeRobot's writer)")
+    _options(p, ConvertConfig, data={}, out={}, repo_id={}, task={}, fps=dict(type=int),
+             videos=dict(action=argparse.BooleanOptionalAction), vcodec={})
+    p.set_defaults(func=_cmd_convert)
+
+
 def _add_flops(sub) -> None:
     from .presets import SCALES
 
@@ -364,8 +382,8 @@ def _add_quickstart(sub) -> None:
     p.set_defaults(func=_cmd_quickstart)
 
 
-_COMMANDS = (_add_blocks, _add_train, _add_record, _add_video, _add_eval, _add_export, _add_flops, _add_gradcam,
-             _add_plots, _add_quickstart)
+_COMMANDS = (_add_blocks, _add_train, _add_record, _add_video, _add_eval, _add_export, _add_convert, _add_flops,
+             _add_gradcam, _add_plots, _add_quickstart)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -32,6 +32,7 @@ from sim_tasks.atomic import atomic_write
 from .checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint, save_checkpoint
 from .configuration_fewt import INFERENCE_FIELDS, FEWTConfig
 from .dataset import ChunkSampler, EpisodeDataset, compute_norm_stats, list_episodes, split_episodes
+from .lerobot_io import resolve_data
 from .modeling_fewt import FEWTPolicy
 from .presets import SCALES, make_config
 
@@ -45,7 +46,8 @@ class TrainConfig:
     """A training run.
 
     Args:
-        data: Directory of ``episode_*.hdf5`` files.
+        data: Directory of ``episode_*.hdf5`` files, or a LeRobotDataset root (its episodes are written
+            once as HDF5 to ``out/lerobot_episodes``; :mod:`fewt_policy.lerobot_io`).
         preset: Policy preset (see ``fewt_policy.PRESETS``).
         scale: ``"full"`` or ``"cpu"``: the recipe (policy overrides, steps, precision).
         steps: Total gradient steps (``None``: the scale's).
@@ -304,8 +306,8 @@ class _Trainer:
         self.model = self._wrap()
 
     def _open_data(self) -> None:
-        self.train_files, self.val_files = split_episodes(list_episodes(self.cfg.data), self.cfg.val_fraction,
-                                                          self.cfg.seed)
+        data = resolve_data(self.cfg.data, self.out / "lerobot_episodes")  # an HDF5 folder, or a LeRobotDataset
+        self.train_files, self.val_files = split_episodes(list_episodes(data), self.cfg.val_fraction, self.cfg.seed)
         self.train_set = EpisodeDataset(self.train_files, self.pcfg)
         self.val_set = EpisodeDataset(self.val_files, self.pcfg) if self.val_files else None
         if self.rank == 0:  # only once the data is known to be usable
