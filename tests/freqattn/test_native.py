@@ -36,6 +36,8 @@ def test_without_a_compiler_the_convolution_path_gives_the_same_result(fresh_lib
     ref_a, (ref_h, ref_v, ref_d) = pywt.dwt2(x.numpy(), "haar", mode="zero")
     for ours, ref in zip((ca, ch, cv, cd), (ref_a, ref_h, ref_v, ref_d)):
         np.testing.assert_allclose(ours.numpy(), ref, atol=1e-12)
+    bands = torch.ops.freqattn.haar_dwt2(x)  # the op itself, called directly: its PyTorch arithmetic
+    np.testing.assert_allclose(bands.numpy(), np.stack([ref_a, ref_h, ref_v, ref_d], axis=-3), atol=1e-12)
 
 
 def test_native_path_is_taken_only_where_it_applies(monkeypatch):
