@@ -255,6 +255,8 @@ def haar_dwt2(x: torch.Tensor) -> torch.Tensor:
     """Haar bands of ``x`` ``(..., H, W)`` (H, W even) as ``(..., 4, H/2, W/2)`` (``freqattn::haar_dwt2``)."""
     if x.dim() < 2 or x.shape[-2] % 2 or x.shape[-1] % 2:
         raise ValueError(f"haar_dwt2 needs even H and W; got shape {tuple(x.shape)}")
+    if torch.compiler.is_compiling():  # dynamo cannot trace a Function with a jvp; the op's own rules suffice
+        return _dwt2_op(x)
     return _HaarTransform.apply(x, False)
 
 
@@ -262,4 +264,6 @@ def haar_idwt2(y: torch.Tensor) -> torch.Tensor:
     """Inverse of :func:`haar_dwt2`: ``(..., 4, h, w)`` to ``(..., 2h, 2w)`` (``freqattn::haar_idwt2``)."""
     if y.dim() < 3 or y.shape[-3] != 4:
         raise ValueError(f"haar_idwt2 expects stacked bands (..., 4, h, w); got shape {tuple(y.shape)}")
+    if torch.compiler.is_compiling():
+        return _idwt2_op(y)
     return _HaarTransform.apply(y, True)

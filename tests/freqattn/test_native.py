@@ -78,6 +78,10 @@ def test_ops_compile_as_one_node_and_run_the_kernel(monkeypatch):
     f = torch.compile(lambda t: idwt(dwt(t) * 2), backend="aot_eager", fullgraph=True)
     torch.testing.assert_close(f(x), 2 * x)
     assert calls == ["dwt2", "idwt2"]  # the compiled graph calls the kernel on the real tensors
+    xg = x.clone().requires_grad_()
+    g = torch.compile(lambda t: dwt(t).pow(2).sum(), backend="aot_eager", fullgraph=True)
+    (grad,) = torch.autograd.grad(g(xg), xg)  # through the op's registered gradient
+    torch.testing.assert_close(grad, 2 * x)  # orthogonal: the energy's gradient is 2x
     exported = torch.export.export(fa.DWT2d(), (x,))
     targets = {str(n.target) for n in exported.graph.nodes if n.op == "call_function"}
     assert "freqattn.haar_dwt2.default" in targets, targets
