@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from sim_tasks.constants import JOINT_NAMES
 from sim_tasks.episode_io import (
     DatasetError,
     episode_path,
@@ -99,7 +100,9 @@ def is_lerobot_dataset(path: str | os.PathLike) -> bool:
 
 def _features(info, has_velocity: bool, videos: bool) -> dict[str, dict[str, Any]]:
     def vector(dim: int, prefix: str) -> dict[str, Any]:
-        return {"dtype": "float32", "shape": (dim,), "names": [f"{prefix}_{i}" for i in range(dim)]}
+        # ALOHA's 14 joints by name, as LeRobot's ALOHA datasets name them; otherwise numbered
+        names = list(JOINT_NAMES) if dim == len(JOINT_NAMES) else [f"{prefix}_{i}" for i in range(dim)]
+        return {"dtype": "float32", "shape": (dim,), "names": names}
 
     features = {STATE: vector(info.state_dim, "q"), ACTION: vector(info.action_dim, "a")}
     if has_velocity:

@@ -60,6 +60,7 @@ def test_round_trip_keeps_state_and_actions_and_images_within_the_codec(episodes
     info = json.loads((lerobot_root / "meta" / "info.json").read_text())
     assert info["codebase_version"] == "v3.0" and info["total_episodes"] == 2 and info["total_frames"] == 800
     assert info["features"]["observation.images.top"]["dtype"] == "video"
+    assert info["features"]["action"]["names"][:2] == ["left_waist", "left_shoulder"]  # ALOHA's joint names
     back = materialize_lerobot(lerobot_root, tmp_path / "back")
     for i in range(2):
         ours, theirs = read_episode(episodes / f"episode_{i}.hdf5"), read_episode(back / f"episode_{i}.hdf5")
