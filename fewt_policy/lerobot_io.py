@@ -39,6 +39,7 @@ import numpy as np
 
 from sim_tasks.constants import JOINT_NAMES
 from sim_tasks.episode_io import (
+    QVEL_KEY,
     DatasetError,
     episode_path,
     list_episodes,
@@ -143,7 +144,10 @@ def convert_to_lerobot(cfg: ConvertConfig) -> Path:
         seen = (info.state_dim, info.action_dim, info.cameras, info.image_shape, info.has_imu)
         if seen != (first.state_dim, first.action_dim, first.cameras, first.image_shape, first.has_imu):
             raise DatasetError(f"{info.path}: dims, cameras or image shape {seen} differ from {first.path}'s")
-    has_velocity = "qvel" in read_episode(files[0])
+    import h5py
+
+    with h5py.File(files[0], "r") as f:  # the metadata only, not the whole first episode
+        has_velocity = QVEL_KEY in f
     staging = out.with_name(f".{out.name}.partial")
     shutil.rmtree(staging, ignore_errors=True)  # an interrupted conversion's
     staging.parent.mkdir(parents=True, exist_ok=True)

@@ -20,6 +20,17 @@ def fresh_library(monkeypatch, tmp_path):
     _native._library.cache_clear()
 
 
+@pytest.fixture
+def kernel_calls(monkeypatch):
+    """The kinds ("dwt2", "idwt2") of every call into the compiled kernel, in order."""
+    if not _native.available():
+        pytest.skip("no compiled kernel here")
+    calls = []
+    real = _native._run
+    monkeypatch.setattr(_native, "_run", lambda kind, src, *a: calls.append(kind) or real(kind, src, *a))
+    return calls
+
+
 def test_kernel_builds_where_a_compiler_exists(fresh_library):
     if _native._compiler() is None:
         pytest.skip("no C compiler on this machine: the convolution path is used")
@@ -40,12 +51,8 @@ def test_without_a_compiler_the_convolution_path_gives_the_same_result(fresh_lib
     np.testing.assert_allclose(bands.numpy(), np.stack([ref_a, ref_h, ref_v, ref_d], axis=-3), atol=1e-12)
 
 
-def test_native_path_is_taken_only_where_it_applies(monkeypatch):
-    if not _native.available():
-        pytest.skip("no compiled kernel here")
-    calls = []
-    real = _native._run
-    monkeypatch.setattr(_native, "_run", lambda kind, src, *a: calls.append(kind) or real(kind, src, *a))
+def test_native_path_is_taken_only_where_it_applies(kernel_calls):
+    calls = kernel_calls
     x = torch.randn(2, 4, 8, 10)
     fa.DWT2d()(x)
     assert calls == ["dwt2"]
@@ -67,12 +74,8 @@ def test_ops_are_registered_for_compile_export_and_autograd(op, shape, dtype):
     torch.library.opcheck(getattr(torch.ops.freqattn, op).default, (x,))
 
 
-def test_ops_compile_as_one_node_and_run_the_kernel(monkeypatch):
-    if not _native.available():
-        pytest.skip("no compiled kernel here")
-    calls = []
-    real = _native._run
-    monkeypatch.setattr(_native, "_run", lambda kind, src, *a: calls.append(kind) or real(kind, src, *a))
+def test_ops_compile_as_one_node_and_run_the_kernel(kernel_calls):
+    calls = kernel_calls
     x = torch.randn(2, 3, 8, 6)
     dwt, idwt = fa.DWT2d(), fa.IDWT2d()
     f = torch.compile(lambda t: idwt(dwt(t) * 2), backend="aot_eager", fullgraph=True)
