@@ -29,29 +29,16 @@ import argparse
 import json
 import logging
 import os
-import subprocess
+import re
 import sys
 import time
 from pathlib import Path
 
-from _common import ROOT, table
+from _common import ROOT, git_commit, table, write_json
 
 TASK = "transfer_cube"
 EVAL_SEED = 10_000
-
-
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
-def _write_json(path: Path, obj: dict) -> None:
-    from sim_tasks.atomic import atomic_write_text
-
-    atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
+RESULT_NAME = re.compile(r"[a-z0-9_]+_seed\d+_step\d{6}\.json")
 
 
 def recipe_id(training_only: bool = False) -> str:
@@ -110,15 +97,19 @@ def evaluate_checkpoint(path: Path, preset: str, seed: int, episodes: int, worke
         "success_ci95": r["success_ci95"], "stage_success_rates": r["stage_success_rates"],
         "mean_max_reward": r["mean_max_reward"], "inference": {
             "temporal_ensemble_coeff": recipe.temporal_ensemble_coeff, "n_action_steps": recipe.action_steps},
-        "eval_seconds": r["seconds"], "policy_config": ckpt["config"], "commit": _commit(),
+        "eval_seconds": r["seconds"], "policy_config": ckpt["config"], "commit": git_commit(),
     }
-    _write_json(out, result)
+    write_json(out, result)
     return result
 
 
 def load_results(results: Path) -> list[dict]:
-    """Every result JSON of the study, sorted by preset and step."""
-    rows = [json.loads(p.read_text()) for p in sorted(results.glob("*.json"))]
+    """Every result JSON of the study (``<preset>_seed<n>_step<nnnnnn>.json``), sorted by preset and step.
+
+    Other JSON files in the folder (a hand-run ``fewt eval`` report, say) are not results of the study.
+    """
+    paths = [p for p in sorted(results.glob("*.json")) if RESULT_NAME.fullmatch(p.name)]
+    rows = [json.loads(p.read_text()) for p in paths]
     return sorted(rows, key=lambda r: (r["preset"], r["seed"], r["step"]))
 
 

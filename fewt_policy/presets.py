@@ -69,9 +69,10 @@ class Scale:
 # `full` is ACT's recipe at 480x640 (10k steps of batch 8, constant lr 1e-5, chunk queue).
 # `cpu` trains from scratch on a 2-core CPU in about an hour (measured in docs/results.md):
 # 120x160 images (ResNet18 layer4 gives 4x5 tokens per camera), width 128, 2+2 encoder layers,
-# a 20x larger learning rate with warm-up and cosine decay, random-shift augmentation, bf16
-# autocast (AMX), and the chunk queue (100 actions per query) at evaluation: ACT's temporal
-# ensembling took the same checkpoint from 8/10 to 1/10 successes (docs/results.md).
+# a 20x larger learning rate with warm-up and cosine decay, bf16 autocast (AMX), and the chunk
+# queue (100 actions per query) at evaluation: ACT's temporal ensembling took the same checkpoint
+# from 8/10 to 1/10 successes (docs/results.md). No image augmentation: a 4 px random shift
+# (DrQ's) held FEWT at 29/50 transfers after 12k steps; without it the same run reached 48/50.
 SCALES: dict[str, Scale] = {
     "full": Scale(policy={}, steps=10_000, description="ACT's settings: 480x640, width 512, 10k steps"),
     "cpu": Scale(
@@ -87,7 +88,7 @@ SCALES: dict[str, Scale] = {
             lr_schedule="cosine",
             lr_warmup_steps=500,
             grad_clip_norm=10.0,
-            augment_shift=4,
+            augment_shift=0,  # stated, not defaulted: the shift was the recipe until 2026-12-15
         ),
         steps=12_000,
         bf16=True,

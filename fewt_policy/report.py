@@ -167,6 +167,7 @@ def write_report(out: Path, task: str, presets: Sequence[str], image_size: tuple
     inference = (f"temporal ensembling (k = {train_cfg.temporal_ensemble_coeff})"
                  if train_cfg.temporal_ensemble_coeff is not None else f"chunks of {train_cfg.action_steps}")
     trained = ", ".join(f"`{p}` {steps[p]} steps" for p in presets)
+    shift = f"random shift of {train_cfg.augment_shift} px" if train_cfg.augment_shift else "no augmentation"
     md = f"""# FEWT quickstart report: {task}
 
 ## What this run can and cannot show
@@ -174,7 +175,7 @@ def write_report(out: Path, task: str, presets: Sequence[str], image_size: tuple
 - Data: {record['episodes']} scripted episodes of {record['episode_len']} steps at {image_size[0]}x{image_size[1]}
   (top camera); scripted success while recording {100 * record['success_rate']:.0f}%.
 - Training: the `cpu` recipe from random initialisation ({trained}, batch {train_cfg.batch_size},
-  {train_cfg.lr_schedule} learning rate {train_cfg.lr:g}, random shift of {train_cfg.augment_shift} px, bf16),
+  {train_cfg.lr_schedule} learning rate {train_cfg.lr:g}, {shift}, bf16),
   the last weights evaluated. The paper trains ~10k steps at 480x640 from ImageNet weights.
 - Evaluation: {n_eval} rollouts per policy on held-out seeds, {inference}. A success rate from so few
   rollouts is known only to within its interval:
