@@ -10,8 +10,14 @@ an interrupted one restarts cleanly from its own checkpoints):
    alpha plot, a Grad-CAM panel, the FLOPs/params table and a rollout GIF of each policy.
 
 ``--budget-minutes`` sizes every stage from the measured costs below. The default 30 minutes
-trains FEWT alone (about 6k steps); ACT joins when the budget fits both at the recipe's full
+trains FEWT alone (4-6k steps on the project's CPU); ACT joins when the budget fits both at the recipe's full
 length, and otherwise the report cites the ACT numbers of ``benchmarks/cpu_recipe.py``.
+
+The length of each training run is decided on the machine itself: after recording (whose real
+duration is known by then), the run trains its first ``CALIBRATION_STEPS`` steps, all inside the
+learning-rate warm-up, whose schedule does not depend on the run's length; their measured time
+per step sizes the rest to the budget that is left. The decision is written to
+``stages/steps_<preset>.json``, so a resumed run keeps its schedule.
 """
 
 from __future__ import annotations
@@ -40,6 +46,7 @@ RECORD_S_PER_EPISODE = 4.1  # TransferCube at 120x160, 2 workers
 TRAIN_S_PER_STEP = 0.24  # the cpu recipe at batch 8, bf16, channels_last
 EVAL_S_PER_ROLLOUT = 4.0  # chunk queue, 2 workers
 REPORT_S = 60.0
+CALIBRATION_STEPS = 200  # inside the cpu recipe's 500 warm-up steps
 
 
 @dataclass
@@ -106,6 +113,39 @@ def plan(budget_minutes: float, presets: tuple[str, ...] | None = None) -> Quick
                           presets=tuple(presets))
 
 
+def decide_steps(out: Path, preset: str, p: QuickstartPlan, budget_minutes: float, spent_s: float, presets_left: int,
+                 run) -> int:
+    """The steps of ``preset``'s run, decided once (``stages/steps_<preset>.json``) and kept on resume.
+
+    Args:
+        out: The quickstart's directory.
+        preset: The policy about to train.
+        p: The plan (its ``steps`` is the estimate from the module's constants).
+        budget_minutes: The whole budget.
+        spent_s: Seconds the finished stages took.
+        presets_left: Training runs still to do, this one included (they share what is left equally).
+        run: ``run(steps)`` trains (or resumes) this preset's run to ``steps`` and returns its summary.
+
+    A plan at or below ``CALIBRATION_STEPS`` is kept as it is. Otherwise ``run(CALIBRATION_STEPS)``
+    measures this machine's time per step (the warm-up's learning rate does not depend on the
+    total), and the run gets what the budget has left after the evaluations and the report, capped
+    at the recipe's steps.
+    """
+    path = out / "stages" / f"steps_{preset}.json"
+    if path.exists():
+        return int(json.loads(path.read_text())["steps"])
+    steps, per_step = p.steps, None
+    if p.steps > CALIBRATION_STEPS:
+        first = run(CALIBRATION_STEPS)
+        per_step = first["train_seconds"] / first["step"]
+        left = (60.0 * budget_minutes - spent_s - len(p.presets) * p.eval_episodes * EVAL_S_PER_ROLLOUT - REPORT_S)
+        steps = int(min(SCALES[SCALE].steps, max(CALIBRATION_STEPS, left / presets_left / per_step)))
+        logger.info("%s: %.3f s per step measured over %d steps; %.0f s left for %d run(s): %d steps", preset,
+                    per_step, CALIBRATION_STEPS, left, presets_left, steps)
+    _finish(out, f"steps_{preset}", {"steps": steps, "seconds_per_step": per_step, "planned": p.steps})
+    return steps
+
+
 def _done(out: Path, stage: str) -> dict | None:
     path = out / "stages" / f"{stage}.json"
     return json.loads(path.read_text()) if path.exists() else None
@@ -152,12 +192,16 @@ def quickstart(cfg: QuickstartConfig) -> dict[str, Any]:
 
     results["record"] = _stage(out, "record", do_record, 1, total)
     step = 2
-    for preset in p.presets:
-        def do_train(preset: str = preset) -> dict:
-            every = max(1, p.steps // 5)
-            return train(TrainConfig(data=str(data), preset=preset, scale=SCALE, steps=p.steps, out=str(out / preset),
-                                     seed=cfg.seed, val_every=every, save_every=every, resume=True,
-                                     progress=cfg.progress))
+    for i, preset in enumerate(p.presets):
+        def do_train(preset: str = preset, i: int = i) -> dict:
+            def run(steps: int) -> dict:
+                every = max(1, steps // 5)
+                return train(TrainConfig(data=str(data), preset=preset, scale=SCALE, steps=steps, out=str(out / preset),
+                                         seed=cfg.seed, val_every=every, save_every=every, resume=True,
+                                         progress=cfg.progress))
+
+            spent = sum(results[k]["seconds"] for k in ["record"] + [f"train_{q}" for q in p.presets[:i]])
+            return run(decide_steps(out, preset, p, cfg.budget_minutes, spent, len(p.presets) - i, run))
 
         results[f"train_{preset}"] = _stage(out, f"train_{preset}", do_train, step, total)
         step += 1

@@ -1,0 +1,336 @@
+"""The paper's Table III at CPU scale: per-stage success of ACT and its ablations, resumable.
+
+    MUJOCO_GL=egl .venv/bin/python benchmarks/table3.py            # the whole grid, primary cells first
+    .venv/bin/python benchmarks/table3.py --plan                   # every cell, what is done, the cost left
+    .venv/bin/python benchmarks/table3.py --report-only            # Table III and figures from the JSON files
+
+Protocol (issue "The paper's Table III at CPU scale"):
+
+- tasks and data: TransferCube and Insertion, 50 scripted demonstrations each (seeds 0-49 when
+  all succeed), recorded at the ``cpu`` recipe's resolution (``TASK_IMAGE_SIZE``);
+- presets: the Table III rows, all with the ``cpu`` recipe and nothing tuned per preset;
+- cells, in this order: primary (``act``, ``fe_ema_act``, ``fewt``; seed 0 on both tasks, then
+  seed 1), secondary (``ema_act``, ``ts_dwt_act``, ``ema_ts_dwt_act``; seed 0), and the resolution
+  check (the primary rows on TransferCube at 240x320, where ResNet18's layer4 is 8x10 and FE-EMA's
+  Haar branch sees 4x5 sub-bands instead of 2x3 at 120x160);
+- evaluation: the final weights, 50 rollouts on held-out seeds 10000-10049 (the same for every
+  cell), the recipe's inference (chunk queue of 100); per-stage counts with 95% Wilson intervals.
+
+Each finished cell is written at once, atomically, as ``<results>/<study>/<task>_<H>x<W>_<preset>_
+seed<n>.json`` (config, commit, steps, wall-clock, per-stage counts, FE-EMA's alpha over training),
+where ``<study>`` is the recipe's digest (with the step, demonstration and rollout counts appended
+when they are overridden, so a smoke run never mixes with the study). A rerun skips finished cells
+and resumes an interrupted training run from its last checkpoint, so the study can be stopped and
+continued on another machine as long as the JSON files are committed. Figures that need trained
+weights (Grad-CAM of ACT vs FEWT, Fig. 3; TS-DWT's frequency attention, Fig. 7) are drawn when
+the weights are there and kept under ``docs/figures/table3/``; the table, Fig. 6 (alpha) and Fig. 8
+(success over seeds) are rebuilt from the JSON files alone.
+
+Cost, estimated from measurements on the project's 2-core CPU (docs/results.md, 2026-12-15):
+a 120x160 cell trains 12k steps in about 55 minutes (0.27 s per step with validation and
+checkpoints, nothing else running) and rolls out 50 episodes in about 4.5 minutes; recording 50
+demonstrations takes 3.5-5 minutes per task and resolution. At 240x320 a training step costs
+1.9x (``fewt``'s synthetic recipe step: 0.48 against 0.26 s at batch 8), so such a cell trains in
+about 1.8 hours; its rollouts (four times the pixels to render) were not measured, assume up to
+2x. The grid: 12 primary cells (about 12 h), 6 secondary (6 h) and 3 resolution cells (6 h), about
+24 hours in all, so it spans several sessions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import logging
+import os
+import re
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from _common import ROOT, git_commit, table, write_json
+
+logger = logging.getLogger("table3")
+
+TASKS = ("transfer_cube", "insertion")
+PRIMARY = ("act", "fe_ema_act", "fewt")
+SECONDARY = ("ema_act", "ts_dwt_act", "ema_ts_dwt_act")
+ROWS = ("act", "ema_act", "fe_ema_act", "ts_dwt_act", "ema_ts_dwt_act", "fewt")  # Table III's order
+TIERS = ("primary", "secondary", "resolution")
+RESOLUTION_CHECK = (240, 320)
+EVAL_SEED = 10_000
+# At 120x160 (top camera, docs/figures/table3/first_frames_120x160.png) the cube is 4x4 px, the
+# peg 12x1-2 px and the socket 12x4 px: both are as visible as the cube, so Insertion uses the
+# recipe's resolution too. Its last stage needs the peg within the socket's 8 mm clearance, under
+# a pixel (about 1 cm) here; the resolution check on TransferCube is what tests resolution.
+TASK_IMAGE_SIZE = {"transfer_cube": None, "insertion": None}  # None: the cpu recipe's image_size
+# The paper's Table III (%): three stages per task, in these of our stage names.
+PAPER_STAGES = {"transfer_cube": ("touched", "lifted", "transferred"), "insertion": ("grasp", "contact", "insert")}
+PAPER = {
+    "act": (97, 90, 86, 93, 90, 32),
+    "ema_act": (98, 96, 96, 92, 90, 40),
+    "fe_ema_act": (100, 100, 100, 94, 94, 58),
+    "ts_dwt_act": (100, 98, 98, 96, 92, 42),
+    "ema_ts_dwt_act": (98, 96, 96, 92, 90, 36),
+    "fewt": (100, 98, 98, 96, 94, 62),
+}
+RESULT_NAME = re.compile(r"(?P<task>[a-z_]+)_(?P<h>\d+)x(?P<w>\d+)_(?P<preset>[a-z_]+)_seed(?P<seed>\d+)\.json")
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One (task, resolution, preset, training seed) of the grid."""
+
+    task: str
+    image_size: tuple[int, int]
+    preset: str
+    seed: int
+    tier: str
+
+    @property
+    def name(self) -> str:
+        return f"{self.task}_{self.image_size[0]}x{self.image_size[1]}_{self.preset}_seed{self.seed}"
+
+
+def recipe_size() -> tuple[int, int]:
+    from fewt_policy import make_config
+
+    return tuple(make_config("act", "cpu").image_size)
+
+
+def grid(tasks=TASKS, presets=ROWS, tiers=TIERS, seeds=(0, 1)) -> list[Cell]:
+    """The study's cells in run order, filtered by task, preset, tier and seed."""
+    base = recipe_size()
+    size = {t: tuple(TASK_IMAGE_SIZE[t] or base) for t in TASKS}
+    cells = [Cell(t, size[t], p, s, "primary") for s in (0, 1) for t in TASKS for p in PRIMARY]
+    cells += [Cell(t, size[t], p, 0, "secondary") for t in TASKS for p in SECONDARY]
+    cells += [Cell("transfer_cube", RESOLUTION_CHECK, p, 0, "resolution") for p in PRIMARY]
+    return [c for c in cells if c.task in tasks and c.preset in presets and c.tier in tiers and c.seed in seeds]
+
+
+def study_id(steps: int | None, demos: int, episodes: int) -> str:
+    """The recipe's digest, with any overridden count appended (a smoke run is its own study)."""
+    from fewt_policy import SCALES
+
+    digest = SCALES["cpu"].digest()
+    extra = {k: v for k, v in (("steps", steps), ("demos", demos if demos != 50 else None),
+                               ("episodes", episodes if episodes != 50 else None)) if v is not None}
+    if not extra:
+        return digest
+    return f"{digest}-" + hashlib.sha256(json.dumps(extra, sort_keys=True).encode()).hexdigest()[:6]
+
+
+def ensure_data(cell: Cell, data_root: Path, demos: int, workers: int) -> Path:
+    """The cell's demonstrations (recorded once per task and resolution)."""
+    from sim_tasks.recording import RecordConfig, record
+
+    data = data_root / f"{cell.task}_{cell.image_size[0]}x{cell.image_size[1]}_{demos}"
+    record(RecordConfig(task=cell.task, episodes=demos, out=str(data), image_size=cell.image_size, workers=workers,
+                        seed=0))
+    return data
+
+
+def _alpha(run_dir: Path, every: int = 100) -> dict[str, list[list[float]]]:
+    """FE-EMA's logged alpha per module, every ``every`` steps: ``{module: [[step, alpha], ...]}``."""
+    from fewt_policy.analysis.plots import alpha_history
+
+    out = {}
+    for module, (steps, values) in alpha_history(run_dir).items():
+        keep = [i for i, s in enumerate(steps) if s % every == 0 or i == len(steps) - 1]
+        out[module] = [[int(steps[i]), round(float(values[i]), 5)] for i in keep]
+    return out
+
+
+def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
+    """Record (if needed), train (or resume), evaluate the final weights; write and return the result."""
+    from fewt_policy import make_config
+    from fewt_policy.evaluate import EvalConfig, evaluate
+    from fewt_policy.train import TrainConfig, load_checkpoint, train
+
+    data = ensure_data(cell, Path(args.data_root), args.demos, args.workers)
+    overrides = {} if cell.image_size == recipe_size() else {"image_size": cell.image_size}
+    run_dir = Path(args.runs) / study / cell.name
+    t0 = time.perf_counter()
+    summary = train(TrainConfig(data=str(data), preset=cell.preset, scale="cpu", steps=args.steps, out=str(run_dir),
+                                seed=cell.seed, val_every=1000, save_every=500, resume=True, overrides=overrides,
+                                progress=args.progress))
+    logger.info("%s: trained in %.0f s this call", cell.name, time.perf_counter() - t0)
+    ckpt_path = run_dir / "last.safetensors"
+    ckpt = load_checkpoint(ckpt_path)
+    recipe = make_config(cell.preset, "cpu", **overrides)
+    r = evaluate(EvalConfig(ckpt=str(ckpt_path), task=cell.task, episodes=args.episodes, seed=EVAL_SEED,
+                            workers=args.workers, temporal_ensemble_coeff=recipe.temporal_ensemble_coeff,
+                            n_action_steps=recipe.action_steps if recipe.temporal_ensemble_coeff is None else None,
+                            out=str(run_dir / f"eval_{study}.json"), progress=args.progress))
+    n = r["episodes"]
+    result = {
+        **asdict(cell), "study": study, "step": int(ckpt["step"]), "train_seconds": ckpt.get("train_seconds"),
+        "train_episodes": summary.get("train_episodes"), "demos": args.demos,
+        "episodes": n, "eval_seeds": [r["seeds"][0], r["seeds"][-1]],
+        "stage_names": r["stage_names"],
+        "stage_counts": {k: round(v * n) for k, v in r["stage_success_rates"].items()},
+        "successes": round(r["success_rate"] * n), "success_rate": r["success_rate"],
+        "success_ci95": r["success_ci95"], "eval_seconds": r["seconds"],
+        "inference": {"temporal_ensemble_coeff": recipe.temporal_ensemble_coeff, "n_action_steps": recipe.action_steps},
+        "alpha": _alpha(run_dir), "policy_config": ckpt["config"], "commit": git_commit(),
+    }
+    write_json(out, result)
+    return result
+
+
+def load_results(results: Path) -> list[dict]:
+    """Every cell result of a study folder (other JSON files there are ignored)."""
+    return [json.loads(p.read_text()) for p in sorted(results.glob("*.json")) if RESULT_NAME.fullmatch(p.name)]
+
+
+def _pct(k: int, n: int) -> str:
+    from fewt_policy.evaluate import wilson_interval
+
+    lo, hi = wilson_interval(k, n)
+    return f"{100 * k / n:.0f} ({100 * lo:.0f}-{100 * hi:.0f})"
+
+
+def table3(rows: list[dict], image_sizes: dict[str, tuple[int, int]]) -> str:
+    """Table III's layout: per preset, each task's three stages in %, pooled over training seeds,
+    with 95% Wilson intervals, and the paper's number after a slash."""
+    header = ["preset"] + [f"{t} {s}" for t in TASKS for s in PAPER_STAGES[t]] + ["seeds"]
+    out = []
+    for preset in ROWS:
+        cells, seeds = [], set()
+        for i, task in enumerate(TASKS):
+            sel = [r for r in rows if r["preset"] == preset and r["task"] == task
+                   and tuple(r["image_size"]) == tuple(image_sizes[task])]
+            seeds |= {(task, r["seed"]) for r in sel}
+            n = sum(r["episodes"] for r in sel)
+            for j, stage in enumerate(PAPER_STAGES[task]):
+                ours = _pct(sum(r["stage_counts"][stage] for r in sel), n) if n else "-"
+                cells.append(f"{ours} / {PAPER[preset][3 * i + j]}")
+        if seeds:
+            per_task = {t: sum(1 for tt, _ in seeds if tt == t) for t in TASKS}
+            out.append([f"`{preset}`"] + cells + [" / ".join(str(per_task[t]) for t in TASKS)])
+    return table(header, out)
+
+
+def per_cell_table(rows: list[dict]) -> str:
+    """One line per finished cell."""
+    out = []
+    for r in sorted(rows, key=lambda r: (r["tier"], r["task"], r["image_size"], ROWS.index(r["preset"]), r["seed"])):
+        counts = " / ".join(str(r["stage_counts"][s]) for s in r["stage_names"])
+        minutes = f"{r['train_seconds'] / 60:.0f}" if r.get("train_seconds") else "?"
+        out.append([r["tier"], r["task"], "x".join(map(str, r["image_size"])), f"`{r['preset']}`", str(r["seed"]),
+                    str(r["step"]), minutes, f"{r['successes']}/{r['episodes']}", _pct(r["successes"], r["episodes"]),
+                    counts])
+    return table(["tier", "task", "image", "preset", "seed", "steps", "train min", "successes", "success % (95% CI)",
+                  "per-stage counts"], out)
+
+
+def _cell(row: dict) -> Cell:
+    return Cell(row["task"], tuple(row["image_size"]), row["preset"], row["seed"], row["tier"])
+
+
+def figures(rows: list[dict], study: str, runs: Path, results: Path, fig_dir: Path) -> list[Path]:
+    """Fig. 6 and Fig. 8 from the JSON files; Fig. 3 and Fig. 7 where the trained weights are still there."""
+    import numpy as np
+
+    from fewt_policy.analysis.plots import plot_alpha, plot_success_distributions
+
+    made = []
+    primary = [r for r in rows if r["tier"] == "primary"]
+    hist = {f"{r['task']} seed {r['seed']}": {m: (np.array([s for s, _ in v]), np.array([a for _, a in v]))
+                                               for m, v in r["alpha"].items()}
+            for r in primary if r["preset"] == "fewt" and r["alpha"]}
+    if hist:
+        made.append(plot_alpha(hist, fig_dir / f"alpha_{study}.png"))
+    for task in TASKS:
+        groups = {p: [results / f"{_cell(r).name}.json" for r in primary if r["task"] == task and r["preset"] == p]
+                  for p in PRIMARY}
+        groups = {p: g for p, g in groups.items() if g}
+        if groups:
+            made.append(plot_success_distributions(groups, fig_dir / f"success_{task}_{study}.png"))
+    for task in TASKS:
+        seed0 = {r["preset"]: _cell(r) for r in primary if r["task"] == task and r["seed"] == 0}
+        made += _weight_figures(task, {p: seed0[p] for p in ("act", "fewt") if p in seed0}, study, runs, fig_dir)
+    return made
+
+
+def _weight_figures(task: str, cells: dict[str, Cell], study: str, runs: Path, fig_dir: Path) -> list[Path]:
+    """Grad-CAM and LayerCAM of ACT vs FEWT (Fig. 3) and TS-DWT's attention (Fig. 7) on the first frame
+    of a validation episode, for the cells whose trained weights are still in ``runs``."""
+    from fewt_policy.analysis.gradcam import gradcam_panel
+    from fewt_policy.analysis.plots import plot_tsdwt_attention, tsdwt_attention
+    from fewt_policy.dataset import EpisodeDataset, list_episodes, split_episodes
+    from fewt_policy.train import load_policy
+
+    run_dirs = {p: runs / study / c.name for p, c in cells.items()}
+    run_dirs = {p: d for p, d in run_dirs.items() if (d / "last.safetensors").exists()}
+    if not run_dirs:
+        return []
+    policies = {p: load_policy(d / "last.safetensors") for p, d in run_dirs.items()}
+    train_cfg = json.loads((next(iter(run_dirs.values())) / "config.json").read_text())["train"]
+    episode = split_episodes(list_episodes(train_cfg["data"]), train_cfg["val_fraction"], train_cfg["seed"])[1][0]
+    sample = EpisodeDataset([episode], next(iter(policies.values())).config)[(0, 0)]
+    obs = {"qpos": sample["qpos"][None], "images": sample["images"][None]}
+    made = []
+    if len(policies) == 2:
+        for method in ("gradcam", "layercam"):
+            made.append(gradcam_panel([(p.upper(), policies[p]) for p in ("act", "fewt")], obs,
+                                      fig_dir / f"{method}_{task}_{study}.png", method=method,
+                                      title=f"{method} of the first action, {task}, {Path(episode).name} frame 0"))
+    if "fewt" in policies:
+        made.append(plot_tsdwt_attention(tsdwt_attention(policies["fewt"], obs), fig_dir / f"tsdwt_{task}_{study}.png"))
+    return made
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
+    ap.add_argument("--presets", nargs="+", default=list(ROWS), choices=ROWS)
+    ap.add_argument("--tiers", nargs="+", default=list(TIERS), choices=TIERS)
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
+    ap.add_argument("--steps", type=int, default=None, help="override the recipe's steps (a smoke run)")
+    ap.add_argument("--demos", type=int, default=50)
+    ap.add_argument("--episodes", type=int, default=50, help="rollouts per cell")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--data-root", default="data/table3")
+    ap.add_argument("--runs", default="runs/table3")
+    ap.add_argument("--results", default="docs/results/table3")
+    ap.add_argument("--figures", default="docs/figures/table3")
+    ap.add_argument("--plan", action="store_true", help="list the cells and what is done; run nothing")
+    ap.add_argument("--report-only", action="store_true", help="only rebuild the tables and figures")
+    ap.add_argument("--no-progress", dest="progress", action="store_false")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    sys.path.insert(0, ROOT)
+
+    study = study_id(args.steps, args.demos, args.episodes)
+    results = Path(args.results) / study
+    cells = grid(args.tasks, args.presets, args.tiers, args.seeds)
+    todo = [c for c in cells if not (results / f"{c.name}.json").exists()]
+    logger.info("study %s: %d cells, %d done, %d to run", study, len(cells), len(cells) - len(todo), len(todo))
+    if args.plan:
+        for c in cells:
+            print(f"{'done' if c not in todo else 'todo'}  {c.tier:10s} {c.name}")
+        return
+    if not args.report_only:
+        for i, cell in enumerate(todo, 1):
+            logger.info("cell %d/%d: %s (%s)", i, len(todo), cell.name, cell.tier)
+            r = run_cell(cell, args, study, results / f"{cell.name}.json")
+            logger.info("%s: %d/%d transferred/inserted", cell.name, r["successes"], r["episodes"])
+    rows = load_results(results)
+    sizes = {t: tuple(TASK_IMAGE_SIZE[t] or recipe_size()) for t in TASKS}
+    report = (f"# Table III at CPU scale (study {study})\n\nOurs (% with 95% Wilson interval, pooled over "
+              f"training seeds) / the paper's %; seeds per task in the last column.\n\n{table3(rows, sizes)}\n\n"
+              f"## Every cell\n\n{per_cell_table(rows)}\n")
+    if rows:
+        from sim_tasks.atomic import atomic_write_text
+
+        atomic_write_text(results / "table3.md", report)
+        for path in figures(rows, study, Path(args.runs), results, Path(args.figures)):
+            logger.info("figure: %s", path)
+    print(report)
+
+
+if __name__ == "__main__":
+    main()
