@@ -34,7 +34,7 @@ import sys
 import time
 from pathlib import Path
 
-from _common import ROOT, git_commit, table, write_json
+from _common import ROOT, git_commit, recipe_inference, table, write_json
 
 TASK = "transfer_cube"
 EVAL_SEED = 10_000
@@ -79,15 +79,12 @@ def _train_seconds(ckpt: dict, run_dir: Path) -> float | None:
 
 def evaluate_checkpoint(path: Path, preset: str, seed: int, episodes: int, workers: int, out: Path) -> dict:
     """Roll out one kept checkpoint and write its result JSON."""
-    from fewt_policy import make_config
     from fewt_policy.evaluate import EvalConfig, evaluate
     from fewt_policy.train import load_checkpoint
 
     ckpt = load_checkpoint(path)
-    recipe = make_config(preset, "cpu")  # evaluated the recipe's way, whatever the checkpoint says
-    r = evaluate(EvalConfig(ckpt=str(path), task=TASK, episodes=episodes, seed=EVAL_SEED, workers=workers,
-                            temporal_ensemble_coeff=recipe.temporal_ensemble_coeff,
-                            n_action_steps=recipe.action_steps if recipe.temporal_ensemble_coeff is None else None,
+    inference = recipe_inference(preset)
+    r = evaluate(EvalConfig(ckpt=str(path), task=TASK, episodes=episodes, seed=EVAL_SEED, workers=workers, **inference,
                             out=str(path.with_name(f"{path.stem}.{recipe_id()}.eval.json")), progress=False))
     result = {
         "preset": preset, "seed": seed, "step": int(ckpt["step"]), "task": TASK,
@@ -95,8 +92,7 @@ def evaluate_checkpoint(path: Path, preset: str, seed: int, episodes: int, worke
         "episodes": r["episodes"], "eval_seeds": [r["seeds"][0], r["seeds"][-1]],
         "successes": round(r["success_rate"] * r["episodes"]), "success_rate": r["success_rate"],
         "success_ci95": r["success_ci95"], "stage_success_rates": r["stage_success_rates"],
-        "mean_max_reward": r["mean_max_reward"], "inference": {
-            "temporal_ensemble_coeff": recipe.temporal_ensemble_coeff, "n_action_steps": recipe.action_steps},
+        "mean_max_reward": r["mean_max_reward"], "inference": inference,
         "eval_seconds": r["seconds"], "policy_config": ckpt["config"], "commit": git_commit(),
     }
     write_json(out, result)

@@ -30,7 +30,8 @@ Cost, estimated from measurements on the project's 2-core CPU (docs/results.md, 
 a 120x160 cell trains 12k steps in about 55 minutes (0.27 s per step with validation and
 checkpoints, nothing else running) and rolls out 50 episodes in about 4.5 minutes; recording 50
 demonstrations takes 3.5-5 minutes per task and resolution. At 240x320 a training step costs
-1.9x (``fewt``'s synthetic recipe step: 0.48 against 0.26 s at batch 8), so such a cell trains in
+1.9x (0.48 against 0.26 s: ``fewt``'s recipe step on random inputs at batch 8, timed with
+``bench_train_step._variant("fewt", "groupnorm", True, True, False, 8, size)``), so such a cell trains in
 about 1.8 hours; its rollouts (four times the pixels to render) were not measured, assume up to
 2x. The grid: 12 primary cells (about 12 h), 6 secondary (6 h) and 3 resolution cells (6 h), about
 24 hours in all, so it spans several sessions.
@@ -49,7 +50,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from _common import ROOT, git_commit, table, write_json
+from _common import ROOT, git_commit, recipe_inference, table, write_json
 
 logger = logging.getLogger("table3")
 
@@ -144,7 +145,6 @@ def _alpha(run_dir: Path, every: int = 100) -> dict[str, list[list[float]]]:
 
 def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
     """Record (if needed), train (or resume), evaluate the final weights; write and return the result."""
-    from fewt_policy import make_config
     from fewt_policy.evaluate import EvalConfig, evaluate
     from fewt_policy.train import TrainConfig, load_checkpoint, train
 
@@ -158,10 +158,9 @@ def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
     logger.info("%s: trained in %.0f s this call", cell.name, time.perf_counter() - t0)
     ckpt_path = run_dir / "last.safetensors"
     ckpt = load_checkpoint(ckpt_path)
-    recipe = make_config(cell.preset, "cpu", **overrides)
+    inference = recipe_inference(cell.preset, **overrides)
     r = evaluate(EvalConfig(ckpt=str(ckpt_path), task=cell.task, episodes=args.episodes, seed=EVAL_SEED,
-                            workers=args.workers, temporal_ensemble_coeff=recipe.temporal_ensemble_coeff,
-                            n_action_steps=recipe.action_steps if recipe.temporal_ensemble_coeff is None else None,
+                            workers=args.workers, **inference,
                             out=str(run_dir / f"eval_{study}.json"), progress=args.progress))
     n = r["episodes"]
     result = {
@@ -172,7 +171,7 @@ def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
         "stage_counts": {k: round(v * n) for k, v in r["stage_success_rates"].items()},
         "successes": round(r["success_rate"] * n), "success_rate": r["success_rate"],
         "success_ci95": r["success_ci95"], "eval_seconds": r["seconds"],
-        "inference": {"temporal_ensemble_coeff": recipe.temporal_ensemble_coeff, "n_action_steps": recipe.action_steps},
+        "inference": inference,
         "alpha": _alpha(run_dir), "policy_config": ckpt["config"], "commit": git_commit(),
     }
     write_json(out, result)
