@@ -255,7 +255,8 @@ def figures(rows: list[dict], study: str, runs: Path, results: Path, fig_dir: Pa
 
 def _weight_figures(task: str, cells: dict[str, Cell], study: str, runs: Path, fig_dir: Path) -> list[Path]:
     """Grad-CAM and LayerCAM of ACT vs FEWT (Fig. 3) and TS-DWT's attention (Fig. 7) on the first frame
-    of a validation episode, for the cells whose trained weights are still in ``runs``."""
+    of a validation episode (of the first episode when none is held out), for the cells whose trained
+    weights are still in ``runs``."""
     from fewt_policy.analysis.gradcam import gradcam_panel
     from fewt_policy.analysis.plots import plot_tsdwt_attention, tsdwt_attention
     from fewt_policy.dataset import EpisodeDataset, list_episodes, split_episodes
@@ -267,7 +268,8 @@ def _weight_figures(task: str, cells: dict[str, Cell], study: str, runs: Path, f
         return []
     policies = {p: load_policy(d / "last.safetensors") for p, d in run_dirs.items()}
     train_cfg = json.loads((next(iter(run_dirs.values())) / "config.json").read_text())["train"]
-    episode = split_episodes(list_episodes(train_cfg["data"]), train_cfg["val_fraction"], train_cfg["seed"])[1][0]
+    train_eps, val_eps = split_episodes(list_episodes(train_cfg["data"]), train_cfg["val_fraction"], train_cfg["seed"])
+    episode = (val_eps or train_eps)[0]  # the recipe trains on every episode; the title names the one shown
     sample = EpisodeDataset([episode], next(iter(policies.values())).config)[(0, 0)]
     obs = {"qpos": sample["qpos"][None], "images": sample["images"][None]}
     made = []

@@ -272,6 +272,7 @@ def _add_train(sub) -> None:
              scale=dict(choices=sorted(SCALES), help=recipe),
              steps=dict(type=int, help="gradient steps (default: the scale's recipe)"), out={}, seed=dict(type=int),
              batch_size=dict(type=int), val_every=dict(type=int), save_every=dict(type=int),
+             val_fraction=dict(type=float, help="episodes held out for the validation loss (default: the recipe's)"),
              keep_every=dict(type=int, help="also keep OUT/step_<n>.safetensors every N steps"),
              log_every=dict(type=int), num_workers=dict(flags=["--workers"], type=int, help="DataLoader workers"),
              bf16=dict(action=argparse.BooleanOptionalAction, help="bfloat16 autocast (default: the scale's recipe)"),

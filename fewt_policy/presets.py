@@ -39,6 +39,8 @@ class Scale:
         steps: Gradient steps of a run (``fewt train --steps`` overrides).
         bf16: bfloat16 autocast in training.
         channels_last: NHWC backbone in training.
+        val_fraction: Fraction of the episodes held out for the validation loss (``fewt train
+            --val-fraction`` overrides). 0 trains on every episode.
         description: One line for ``--help`` and the docs.
     """
 
@@ -46,6 +48,7 @@ class Scale:
     steps: int
     bf16: bool = False
     channels_last: bool = False
+    val_fraction: float = 0.2
     description: str = ""
 
     def digest(self, training_only: bool = False) -> str:
@@ -55,14 +58,18 @@ class Scale:
         their training runs and differ only in their results.
         """
         policy = {k: v for k, v in self.policy.items() if not (training_only and k in INFERENCE_FIELDS)}
-        text = json.dumps({"policy": policy, "steps": self.steps, "bf16": self.bf16,
-                           "channels_last": self.channels_last}, sort_keys=True, default=str)
+        recipe = {"policy": policy, "steps": self.steps, "bf16": self.bf16, "channels_last": self.channels_last}
+        if self.val_fraction != 0.2:  # the default before it was a recipe field: older digests stay valid
+            recipe["val_fraction"] = self.val_fraction
+        text = json.dumps(recipe, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:8]
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "policy", MappingProxyType(dict(self.policy)))
         if not isinstance(self.steps, int) or self.steps <= 0:
             raise ValueError(f"Scale.steps must be a positive int; got {self.steps!r}")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f"Scale.val_fraction must be in [0, 1); got {self.val_fraction!r}")
         FEWTConfig().replace(**self.policy)  # every override names a field and validates
 
 
@@ -73,6 +80,8 @@ class Scale:
 # queue (100 actions per query) at evaluation: ACT's temporal ensembling took the same checkpoint
 # from 8/10 to 1/10 successes (docs/results.md). No image augmentation: a 4 px random shift
 # (DrQ's) held FEWT at 29/50 transfers after 12k steps; without it the same run reached 48/50.
+# Every demonstration is trained on: the validation loss of 10 held-out episodes never told a
+# policy that transfers from one that does not (docs/results.md), and the data is the bottleneck.
 SCALES: dict[str, Scale] = {
     "full": Scale(policy={}, steps=10_000, description="ACT's settings: 480x640, width 512, 10k steps"),
     "cpu": Scale(
@@ -93,6 +102,7 @@ SCALES: dict[str, Scale] = {
         steps=12_000,
         bf16=True,
         channels_last=True,
+        val_fraction=0.0,
         description="from scratch on a 2-core CPU: 120x160, width 128, bf16, about an hour",
     ),
 }

@@ -54,7 +54,8 @@ class TrainConfig:
         out: Run directory (checkpoints, ``metrics.csv``, TensorBoard events, ``config.json``).
         seed: Seed of initialisation, sampling, dropout and the CVAE noise.
         batch_size: Per-process batch size (``None``: the policy config's).
-        val_fraction: Fraction of episodes held out for validation (by episode).
+        val_fraction: Fraction of episodes held out for validation (by episode; ``None``: the scale's).
+            With none held out, ``best.safetensors`` is the final weights.
         val_every: Validate (and save ``best.safetensors`` if better) every this many steps.
         val_batches: Validation batches per validation (fixed samples).
         save_every: Write ``last.safetensors`` every this many steps (and at the end).
@@ -79,7 +80,7 @@ class TrainConfig:
     out: str = "runs/train"
     seed: int = 0
     batch_size: int | None = None
-    val_fraction: float = 0.2
+    val_fraction: float | None = None
     val_every: int = 500
     val_batches: int = 4
     save_every: int = 500
@@ -104,6 +105,10 @@ class TrainConfig:
             self.bf16 = SCALES[self.scale].bf16
         if self.channels_last is None:
             self.channels_last = SCALES[self.scale].channels_last
+        if self.val_fraction is None:
+            self.val_fraction = SCALES[self.scale].val_fraction
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f"TrainConfig.val_fraction must be in [0, 1) or None; got {self.val_fraction!r}")
         for name in ("steps", "val_every", "val_batches", "save_every", "log_every"):
             value = getattr(self, name)
             if not isinstance(value, int) or value <= 0:

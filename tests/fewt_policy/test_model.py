@@ -197,6 +197,24 @@ def test_make_config_errors_and_cpu_scale():
     assert cpu.encoder_ts_dwt_layers == (cpu.n_encoder_layers - 1,)
 
 
+def test_scale_holds_out_validation_episodes_as_its_recipe_says(tmp_path):
+    from fewt_policy import SCALES, Scale
+    from fewt_policy.train import TrainConfig
+
+    # the cpu recipe trains on every demonstration; the full one keeps ACT's 20% for the val loss
+    assert TrainConfig(data=str(tmp_path), scale="cpu").val_fraction == SCALES["cpu"].val_fraction == 0.0
+    assert TrainConfig(data=str(tmp_path), scale="full").val_fraction == 0.2
+    assert TrainConfig(data=str(tmp_path), scale="cpu", val_fraction=0.1).val_fraction == 0.1  # an override wins
+    with pytest.raises(ValueError, match="val_fraction must be in \\[0, 1\\) or None; got 1.5"):
+        TrainConfig(data=str(tmp_path), val_fraction=1.5)
+    with pytest.raises(ValueError, match="Scale.val_fraction must be in \\[0, 1\\); got -0.1"):
+        Scale(policy={}, steps=10, val_fraction=-0.1)
+    # a recipe that holds out another fraction is another study (its digest differs)
+    base = Scale(policy={}, steps=10)
+    assert Scale(policy={}, steps=10, val_fraction=0.0).digest() != base.digest()
+    assert Scale(policy={}, steps=10, val_fraction=0.2).digest() == base.digest()
+
+
 def test_cls_only_last_vae_layer_matches_the_full_layer():
     """The CVAE encoder computes only the CLS token in its last layer: exactly what the full layer gives."""
     cfg = tiny_config(n_vae_encoder_layers=2)
