@@ -143,6 +143,33 @@ def _alpha(run_dir: Path, every: int = 100) -> dict[str, list[list[float]]]:
     return out
 
 
+def reuse_recipe_run(cell: Cell, args, run_dir: Path) -> Path | None:
+    """Copy the finished ``benchmarks/cpu_recipe.py`` run of this cell into ``run_dir``, if there is one.
+
+    That script trains the same recipe with the same seed on the same 50 TransferCube demonstrations
+    (seeds 0-49 at the recipe's resolution), so its final weights are this cell's; the cell still
+    runs its own rollouts. Kept checkpoints along the way are not copied. Returns the source run.
+    """
+    import shutil
+
+    from fewt_policy import SCALES
+    from fewt_policy.train import load_checkpoint
+
+    if (args.reuse_runs is None or args.steps is not None or args.demos != 50 or cell.task != "transfer_cube"
+            or cell.image_size != recipe_size() or (run_dir / "last.safetensors").exists()):
+        return None
+    source = Path(args.reuse_runs) / f"{cell.preset}_seed{cell.seed}"
+    last = source / "last.safetensors"
+    if not last.exists() or load_checkpoint(last)["step"] != SCALES["cpu"].steps:
+        return None
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for f in source.iterdir():
+        if f.is_file() and not f.name.startswith(("step_", ".")):
+            shutil.copy2(f, run_dir / f.name)
+    logger.info("%s: the recipe's run %s finished it; copied, not trained again", cell.name, source)
+    return source
+
+
 def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
     """Record (if needed), train (or resume), evaluate the final weights; write and return the result."""
     from fewt_policy.evaluate import EvalConfig, evaluate
@@ -151,6 +178,7 @@ def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
     data = ensure_data(cell, Path(args.data_root), args.demos, args.workers)
     overrides = {} if cell.image_size == recipe_size() else {"image_size": cell.image_size}
     run_dir = Path(args.runs) / study / cell.name
+    reused = reuse_recipe_run(cell, args, run_dir)
     t0 = time.perf_counter()
     summary = train(TrainConfig(data=str(data), preset=cell.preset, scale="cpu", steps=args.steps, out=str(run_dir),
                                 seed=cell.seed, val_every=1000, save_every=500, resume=True, overrides=overrides,
@@ -173,6 +201,7 @@ def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
         "success_ci95": r["success_ci95"], "eval_seconds": r["seconds"],
         "inference": inference,
         "alpha": _alpha(run_dir), "policy_config": ckpt["config"], "commit": git_commit(),
+        "trained_by": "benchmarks/cpu_recipe.py" if reused else "benchmarks/table3.py",
     }
     write_json(out, result)
     return result
@@ -297,6 +326,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--runs", default="runs/table3")
     ap.add_argument("--results", default="docs/results/table3")
     ap.add_argument("--figures", default="docs/figures/table3")
+    ap.add_argument("--reuse-runs", default=None,
+                    help="benchmarks/cpu_recipe.py's runs of this recipe (default: runs/cpu_recipe/<recipe>; "
+                         "'none' trains every cell here)")
     ap.add_argument("--plan", action="store_true", help="list the cells and what is done; run nothing")
     ap.add_argument("--report-only", action="store_true", help="only rebuild the tables and figures")
     ap.add_argument("--no-progress", dest="progress", action="store_false")
@@ -306,6 +338,12 @@ def main(argv: list[str] | None = None) -> None:
     sys.path.insert(0, ROOT)
 
     study = study_id(args.steps, args.demos, args.episodes)
+    if args.reuse_runs is None:
+        from fewt_policy import SCALES
+
+        args.reuse_runs = str(Path("runs/cpu_recipe") / SCALES["cpu"].digest(training_only=True))
+    elif args.reuse_runs == "none":
+        args.reuse_runs = None
     results = Path(args.results) / study
     cells = grid(args.tasks, args.presets, args.tiers, args.seeds)
     todo = [c for c in cells if not (results / f"{c.name}.json").exists()]

@@ -53,3 +53,37 @@ def test_tiny_grid_writes_results_and_resumes(tmp_path):
     assert [f.stat().st_mtime_ns for f in files] == mtimes
     plan = _run(tmp_path, "--plan").stdout
     assert plan.count("done") == 2 and "todo" not in plan
+
+
+def test_a_finished_recipe_run_is_copied_not_trained_again(tmp_path):
+    # benchmarks/cpu_recipe.py trains the same recipe, seed and TransferCube demonstrations as a
+    # primary cell at the recipe's resolution: the cell takes its final weights (not the kept ones).
+    import argparse
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import table3
+
+    from fewt_policy import SCALES, make_policy
+    from fewt_policy.checkpoint import save_checkpoint
+
+    source = tmp_path / "recipe" / "act_seed0"
+    policy = make_policy("act", "cpu")
+    save_checkpoint(source / "last.safetensors", policy, step=SCALES["cpu"].steps)
+    save_checkpoint(source / "step_003000.safetensors", policy, step=3000)
+    (source / "metrics.csv").write_text("step,train/loss\n10,1.0\n")
+    args = argparse.Namespace(reuse_runs=str(tmp_path / "recipe"), steps=None, demos=50)
+    size = table3.recipe_size()
+    cell = table3.Cell("transfer_cube", size, "act", 0, "primary")
+    run_dir = tmp_path / "runs" / cell.name
+    assert table3.reuse_recipe_run(cell, args, run_dir) == source
+    assert sorted(p.name for p in run_dir.iterdir()) == ["last.safetensors", "metrics.csv"]
+    # not for another task, resolution, seed or a smoke run; never over a run the cell has begun
+    for other, a in [(table3.Cell("insertion", size, "act", 0, "primary"), args),
+                     (table3.Cell("transfer_cube", (240, 320), "act", 0, "resolution"), args),
+                     (table3.Cell("transfer_cube", size, "act", 1, "primary"), args),
+                     (cell, argparse.Namespace(**{**vars(args), "steps": 3}))]:
+        assert table3.reuse_recipe_run(other, a, tmp_path / "other" / f"{other.name}_{a.steps}") is None
+    assert table3.reuse_recipe_run(cell, args, run_dir) is None  # run_dir has last.safetensors now
+    # an unfinished recipe run is not the cell's
+    save_checkpoint(source / "last.safetensors", policy, step=SCALES["cpu"].steps - 1)
+    assert table3.reuse_recipe_run(cell, args, tmp_path / "fresh") is None
