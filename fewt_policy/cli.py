@@ -270,7 +270,10 @@ def _add_train(sub) -> None:
              data=dict(help="directory of episode_*.hdf5, or a LeRobotDataset root"),
              preset=dict(choices=sorted(PRESETS)),
              scale=dict(choices=sorted(SCALES), help=recipe),
-             steps=dict(type=int, help="gradient steps (default: the scale's recipe)"), out={}, seed=dict(type=int),
+             steps=dict(type=int, help="gradient steps (default: the scale's recipe)"),
+             schedule_steps=dict(type=int, help="lay the lr schedule out over this many steps and stop after "
+                                 "--steps of it (default: --steps)"),
+             out={}, seed=dict(type=int),
              batch_size=dict(type=int), val_every=dict(type=int), save_every=dict(type=int),
              val_fraction=dict(type=float, help="episodes held out for the validation loss (default: the recipe's)"),
              keep_every=dict(type=int, help="also keep OUT/step_<n>.safetensors every N steps"),

@@ -4,7 +4,10 @@ Stages, each resumable (a finished stage leaves ``stages/<name>.json`` and is sk
 an interrupted one restarts cleanly from its own checkpoints):
 
 1. ``record``: scripted demonstrations of the task at the ``cpu`` recipe's resolution;
-2. ``train_<preset>``: the ``cpu`` recipe (``fewt train --scale cpu``) sized to the budget;
+2. ``train_<preset>``: the ``cpu`` recipe (``fewt train --scale cpu``), its learning-rate schedule
+   laid out over the recipe's 12k steps and cut where the budget ends (``--schedule-steps``): the
+   checkpoint there is the recipe's own checkpoint at that step, which transferred the cube more
+   often than a cosine squeezed into the budget (docs/results.md);
 3. ``eval_<preset>``: rollouts on held-out seeds (10000, 10001, ...), the recipe's inference mode;
 4. ``report``: ``report.md`` and ``report.html`` with the success table, training curves, the
    alpha plot, a Grad-CAM panel, the FLOPs/params table and a rollout GIF of each policy.
@@ -196,7 +199,10 @@ def quickstart(cfg: QuickstartConfig) -> dict[str, Any]:
         def do_train(preset: str = preset, i: int = i) -> dict:
             def run(steps: int) -> dict:
                 every = max(1, steps // 5)
-                return train(TrainConfig(data=str(data), preset=preset, scale=SCALE, steps=steps, out=str(out / preset),
+                # the recipe's schedule, cut where the budget ends: its checkpoints there transfer more
+                # often than a cosine compressed into the budget (docs/results.md)
+                return train(TrainConfig(data=str(data), preset=preset, scale=SCALE, steps=steps,
+                                         schedule_steps=SCALES[SCALE].steps, out=str(out / preset),
                                          seed=cfg.seed, val_every=every, save_every=every, resume=True,
                                          progress=cfg.progress))
 

@@ -168,6 +168,10 @@ def write_report(out: Path, task: str, presets: Sequence[str], image_size: tuple
                  if train_cfg.temporal_ensemble_coeff is not None else f"chunks of {train_cfg.action_steps}")
     trained = ", ".join(f"`{p}` {steps[p]} steps" for p in presets)
     shift = f"random shift of {train_cfg.augment_shift} px" if train_cfg.augment_shift else "no augmentation"
+    laid_out = json.loads((out / presets[0] / "config.json").read_text())["train"].get("schedule_steps")
+    schedule = f"{train_cfg.lr_schedule} learning rate {train_cfg.lr:g}"
+    if laid_out and laid_out > steps[presets[0]]:
+        schedule += f" laid out over the recipe's {laid_out} steps and stopped where the budget ends"
     md = f"""# FEWT quickstart report: {task}
 
 ## What this run can and cannot show
@@ -175,7 +179,7 @@ def write_report(out: Path, task: str, presets: Sequence[str], image_size: tuple
 - Data: {record['episodes']} scripted episodes of {record['episode_len']} steps at {image_size[0]}x{image_size[1]}
   (top camera); scripted success while recording {100 * record['success_rate']:.0f}%.
 - Training: the `cpu` recipe from random initialisation ({trained}, batch {train_cfg.batch_size},
-  {train_cfg.lr_schedule} learning rate {train_cfg.lr:g}, {shift}, bf16),
+  {schedule}, {shift}, bf16),
   the last weights evaluated. The paper trains ~10k steps at 480x640 from ImageNet weights.
 - Evaluation: {n_eval} rollouts per policy on held-out seeds, {inference}. A success rate from so few
   rollouts is known only to within its interval:

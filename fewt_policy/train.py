@@ -51,6 +51,9 @@ class TrainConfig:
         preset: Policy preset (see ``fewt_policy.PRESETS``).
         scale: ``"full"`` or ``"cpu"``: the recipe (policy overrides, steps, precision).
         steps: Total gradient steps (``None``: the scale's).
+        schedule_steps: Length the learning-rate schedule is laid out over (``None``: ``steps``).
+            Training stops after ``steps`` of it, so ``steps=6000, schedule_steps=12000`` gives
+            the 6k checkpoint of a 12k run (same samples, noise and learning rates).
         out: Run directory (checkpoints, ``metrics.csv``, TensorBoard events, ``config.json``).
         seed: Seed of initialisation, sampling, dropout and the CVAE noise.
         batch_size: Per-process batch size (``None``: the policy config's).
@@ -77,6 +80,7 @@ class TrainConfig:
     preset: str = "fewt"
     scale: str = "full"
     steps: int | None = None
+    schedule_steps: int | None = None
     out: str = "runs/train"
     seed: int = 0
     batch_size: int | None = None
@@ -113,6 +117,11 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value <= 0:
                 raise ValueError(f"TrainConfig.{name} must be a positive int; got {value!r}")
+        if self.schedule_steps is None:
+            self.schedule_steps = self.steps
+        if not isinstance(self.schedule_steps, int) or self.schedule_steps < self.steps:
+            raise ValueError(f"TrainConfig.schedule_steps must be an int >= steps ({self.steps}); "
+                             f"got {self.schedule_steps!r}")
         if self.keep_every is not None and (not isinstance(self.keep_every, int) or self.keep_every <= 0):
             raise ValueError(f"TrainConfig.keep_every must be a positive int or None; got {self.keep_every!r}")
         if self.batch_size is not None and (not isinstance(self.batch_size, int) or self.batch_size <= 0):
@@ -327,6 +336,12 @@ class _Trainer:
         ckpt = load_checkpoint(self.resume_path)
         if not same_training_config(ckpt["config"], self.pcfg):
             raise CheckpointError(f"{self.resume_path}: was trained with another policy config; use a new --out")
+        saved = ckpt.get("train_config") or {}
+        laid_out = saved.get("schedule_steps") or saved.get("steps")
+        if laid_out and laid_out != self.cfg.schedule_steps and ckpt["step"] >= self.pcfg.lr_warmup_steps:
+            logger.warning("%s: its learning-rate schedule was laid out over %d steps, this run's over %d; the "
+                           "learning rate jumps at step %d", self.resume_path, laid_out, self.cfg.schedule_steps,
+                           ckpt["step"])
         return ckpt
 
     def _build_policy(self, ckpt: dict[str, Any] | None) -> None:
@@ -392,7 +407,7 @@ class _Trainer:
         loss.backward()
         max_norm = self.pcfg.grad_clip_norm if self.pcfg.grad_clip_norm is not None else float("inf")
         grad_norm = float(torch.nn.utils.clip_grad_norm_(self.params, max_norm))
-        factor = lr_factor(self.step, self.cfg.steps, self.pcfg)
+        factor = lr_factor(self.step, self.cfg.schedule_steps, self.pcfg)
         for group, base_lr in zip(self.optimizer.param_groups, self.base_lrs):
             group["lr"] = base_lr * factor
         self.optimizer.step()

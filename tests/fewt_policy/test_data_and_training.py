@@ -2,6 +2,7 @@
 
 import csv
 import json
+import math
 import os
 import subprocess
 import sys
@@ -197,6 +198,30 @@ def test_resume_continues_exactly(tiny_data, tmp_path):
     a, b = load_checkpoint(full / "last.safetensors"), load_checkpoint(part / "last.safetensors")
     for k in a["model"]:
         torch.testing.assert_close(a["model"][k], b["model"][k])
+
+
+def test_a_run_stopped_early_in_a_longer_schedule_is_that_runs_checkpoint(tiny_data, tmp_path):
+    # the quickstart trains as many steps of the recipe's schedule as its budget allows
+    cosine = dict(TINY, dropout=0.1, lr_schedule="cosine", lr_warmup_steps=1)
+    train(_train_cfg(tiny_data, tmp_path / "full", keep_every=3, overrides=cosine))
+    train(_train_cfg(tiny_data, tmp_path / "short", steps=3, schedule_steps=6, overrides=cosine))
+    train(_train_cfg(tiny_data, tmp_path / "annealed", steps=3, overrides=cosine))
+
+    def lrs(run):
+        with open(run / "metrics.csv") as f:
+            return [float(r["train/lr"]) for r in csv.DictReader(f) if r.get("train/lr")]
+
+    lr = TrainConfig(data=str(tiny_data)).policy_config().replace(**cosine).lr
+    assert lrs(tmp_path / "short") == lrs(tmp_path / "full")[:3]
+    # the third step (0-based 2) is 1 step past the 1-step warm-up: 1/5 of a 6-step cosine, 1/2 of a 3-step one
+    assert lrs(tmp_path / "short")[-1] == pytest.approx(lr * 0.5 * (1 + math.cos(math.pi / 5)))
+    assert lrs(tmp_path / "annealed")[-1] == pytest.approx(lr * 0.5 * (1 + math.cos(math.pi / 2)))
+    a = load_checkpoint(tmp_path / "full" / "step_000003.safetensors")["model"]
+    b = load_checkpoint(tmp_path / "short" / "last.safetensors")["model"]
+    for k in a:
+        torch.testing.assert_close(a[k], b[k])
+    with pytest.raises(ValueError, match=r"schedule_steps must be an int >= steps \(6\); got 3"):
+        _train_cfg(tiny_data, tmp_path, schedule_steps=3)
 
 
 def test_seeded_runs_repeat_and_checkpoint_round_trip(tiny_data, tmp_path):
