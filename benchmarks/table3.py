@@ -312,6 +312,33 @@ def _weight_figures(task: str, cells: dict[str, Cell], study: str, runs: Path, f
     return made
 
 
+def run_shards(todo: list[Cell], args, argv: list[str], log_dir: Path) -> None:
+    """Run ``todo`` in ``args.jobs`` processes of one torch thread each (cells dealt out in turn).
+
+    The demonstrations are recorded first, so no two processes record the same task. On two cores,
+    two one-thread trainings run at 3.4-3.7 steps/s each, against about 4.4 for one training with
+    both threads (docs/results.md). Each shard logs to ``log_dir/shard<i>.log``.
+    """
+    import subprocess
+
+    for key in dict.fromkeys((c.task, c.image_size) for c in todo):
+        ensure_data(next(c for c in todo if (c.task, c.image_size) == key), Path(args.data_root), args.demos,
+                    args.workers)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    procs = []
+    for i in range(min(args.jobs, len(todo))):
+        log = log_dir / f"shard{i}.log"
+        cmd = [sys.executable, str(Path(__file__).resolve()), *argv, "--jobs", "1", "--workers", "1", "--no-progress",
+               "--shard", f"{i}/{min(args.jobs, len(todo))}"]
+        with open(log, "w") as f:
+            procs.append((subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=f, stderr=subprocess.STDOUT), log))
+        logger.info("shard %d: %s", i, log)
+    failed = [str(log) for proc, log in procs if proc.wait() != 0]
+    if failed:
+        raise SystemExit(f"table3: {len(failed)} shard(s) failed; see {', '.join(failed)}")
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
@@ -329,10 +356,16 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--reuse-runs", default=None,
                     help="benchmarks/cpu_recipe.py's runs of this recipe (default: runs/cpu_recipe/<recipe>; "
                          "'none' trains every cell here)")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="cells run at once, each shard in its own process with one torch thread and one "
+                         "rollout worker (2 on the 2-core CPU: about 1.6x the cells per hour)")
+    ap.add_argument("--shard", default=None, help=argparse.SUPPRESS)  # "i/n": the cells --jobs gives one process
     ap.add_argument("--plan", action="store_true", help="list the cells and what is done; run nothing")
     ap.add_argument("--report-only", action="store_true", help="only rebuild the tables and figures")
     ap.add_argument("--no-progress", dest="progress", action="store_false")
     args = ap.parse_args(argv)
+    if args.jobs < 1:
+        ap.error(f"--jobs must be >= 1; got {args.jobs}")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     os.environ.setdefault("MUJOCO_GL", "egl")
     sys.path.insert(0, ROOT)
@@ -352,11 +385,19 @@ def main(argv: list[str] | None = None) -> None:
         for c in cells:
             print(f"{'done' if c not in todo else 'todo'}  {c.tier:10s} {c.name}")
         return
+    if args.shard is not None:
+        index, count = map(int, args.shard.split("/"))
+        todo = todo[index::count]
+    if not args.report_only and args.jobs > 1 and len(todo) > 1:
+        run_shards(todo, args, sys.argv[1:] if argv is None else list(argv), Path(args.runs) / study)
+        todo = []
     if not args.report_only:
         for i, cell in enumerate(todo, 1):
             logger.info("cell %d/%d: %s (%s)", i, len(todo), cell.name, cell.tier)
             r = run_cell(cell, args, study, results / f"{cell.name}.json")
             logger.info("%s: %d/%d transferred/inserted", cell.name, r["successes"], r["episodes"])
+    if args.shard is not None:
+        return  # the parent writes the report
     rows = load_results(results)
     sizes = {t: tuple(TASK_IMAGE_SIZE[t] or recipe_size()) for t in TASKS}
     report = (f"# Table III at CPU scale (study {study})\n\nOurs (% with 95% Wilson interval, pooled over "

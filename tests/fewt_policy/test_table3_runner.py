@@ -1,4 +1,5 @@
-"""A tiny grid of ``benchmarks/table3.py``: two presets, three steps, one rollout; then a rerun that skips."""
+"""A tiny grid of ``benchmarks/table3.py``: two presets, three steps, one rollout, in two processes; then a rerun
+that skips."""
 
 import json
 import os
@@ -26,8 +27,10 @@ def _run(tmp: Path, *extra: str) -> subprocess.CompletedProcess:
 def test_tiny_grid_writes_results_and_resumes(tmp_path):
     from fewt_policy import SCALES
 
-    _run(tmp_path)
+    first = _run(tmp_path, "--jobs", "2")  # one cell per process, one thread each
     (study,) = list((tmp_path / "results").iterdir())
+    assert sorted(p.name for p in (tmp_path / "runs" / study.name).glob("shard*.log")) == ["shard0.log", "shard1.log"]
+    assert "shard 1:" in first.stderr
     assert study.name.startswith(SCALES["cpu"].digest() + "-")  # a smoke run is never the study itself
     files = sorted(study.glob("transfer_cube_*.json"))
     assert [f.name for f in files] == ["transfer_cube_120x160_act_seed0.json", "transfer_cube_120x160_fewt_seed0.json"]
