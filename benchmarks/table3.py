@@ -1,6 +1,7 @@
 """The paper's Table III at CPU scale: per-stage success of ACT and its ablations, resumable.
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/table3.py            # the whole grid, primary cells first
+    MUJOCO_GL=egl .venv/bin/python benchmarks/table3.py --jobs 2   # two cells at a time (2-core CPU)
     .venv/bin/python benchmarks/table3.py --plan                   # every cell, what is done, the cost left
     .venv/bin/python benchmarks/table3.py --report-only            # Table III and figures from the JSON files
 
@@ -34,7 +35,11 @@ demonstrations takes 3.5-5 minutes per task and resolution. At 240x320 a trainin
 ``bench_train_step._variant("fewt", "groupnorm", True, True, False, 8, size)``), so such a cell trains in
 about 1.8 hours; its rollouts (four times the pixels to render) were not measured, assume up to
 2x. The grid: 12 primary cells (about 12 h), 6 secondary (6 h) and 3 resolution cells (6 h), about
-24 hours in all, so it spans several sessions.
+24 hours in all, so it spans several sessions. Two of the primary cells (TransferCube, ``act`` and
+``fewt``, seed 0) are ``benchmarks/cpu_recipe.py``'s runs, reused when they are on the machine
+(``--reuse-runs``). ``--jobs 2`` trains two cells at once with one thread each: on 2026-12-15 two
+such 12k-step runs (cpu_recipe's ``act`` and ``fewt``) ran side by side at 3.1-3.7 steps/s each
+and finished in about an hour together, so the grid takes about 14 hours that way.
 """
 
 from __future__ import annotations

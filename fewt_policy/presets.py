@@ -80,8 +80,8 @@ class Scale:
 # queue (100 actions per query) at evaluation: ACT's temporal ensembling took the same checkpoint
 # from 8/10 to 1/10 successes (docs/results.md). No image augmentation: a 4 px random shift
 # (DrQ's) held FEWT at 29/50 transfers after 12k steps; without it the same run reached 48/50.
-# Every demonstration is trained on: the validation loss of 10 held-out episodes never told a
-# policy that transfers from one that does not (docs/results.md), and the data is the bottleneck.
+# 10 of the 50 demonstrations stay held out for the validation loss: training on all 50 (digest
+# 523dcc3d) transferred 41/50 (FEWT) and 37/50 (ACT) against 48/50 and 39/50 (docs/results.md).
 SCALES: dict[str, Scale] = {
     "full": Scale(policy={}, steps=10_000, description="ACT's settings: 480x640, width 512, 10k steps"),
     "cpu": Scale(
@@ -102,7 +102,6 @@ SCALES: dict[str, Scale] = {
         steps=12_000,
         bf16=True,
         channels_last=True,
-        val_fraction=0.0,
         description="from scratch on a 2-core CPU: 120x160, width 128, bf16, about an hour",
     ),
 }

@@ -201,10 +201,10 @@ def test_scale_holds_out_validation_episodes_as_its_recipe_says(tmp_path):
     from fewt_policy import SCALES, Scale
     from fewt_policy.train import TrainConfig
 
-    # the cpu recipe trains on every demonstration; the full one keeps ACT's 20% for the val loss
-    assert TrainConfig(data=str(tmp_path), scale="cpu").val_fraction == SCALES["cpu"].val_fraction == 0.0
-    assert TrainConfig(data=str(tmp_path), scale="full").val_fraction == 0.2
-    assert TrainConfig(data=str(tmp_path), scale="cpu", val_fraction=0.1).val_fraction == 0.1  # an override wins
+    # both recipes hold out 20% of the episodes for the validation loss; the scale owns the number
+    assert TrainConfig(data=str(tmp_path), scale="cpu").val_fraction == SCALES["cpu"].val_fraction == 0.2
+    assert TrainConfig(data=str(tmp_path), scale="full").val_fraction == SCALES["full"].val_fraction == 0.2
+    assert TrainConfig(data=str(tmp_path), scale="cpu", val_fraction=0.0).val_fraction == 0.0  # an override wins
     with pytest.raises(ValueError, match="val_fraction must be in \\[0, 1\\) or None; got 1.5"):
         TrainConfig(data=str(tmp_path), val_fraction=1.5)
     with pytest.raises(ValueError, match="Scale.val_fraction must be in \\[0, 1\\); got -0.1"):
