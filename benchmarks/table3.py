@@ -38,8 +38,9 @@ about 1.8 hours; its rollouts (four times the pixels to render) were not measure
 24 hours in all, so it spans several sessions. Two of the primary cells (TransferCube, ``act`` and
 ``fewt``, seed 0) are ``benchmarks/cpu_recipe.py``'s runs, reused when they are on the machine
 (``--reuse-runs``). ``--jobs 2`` trains two cells at once with one thread each: on 2026-12-15 two
-such 12k-step runs (cpu_recipe's ``act`` and ``fewt``) ran side by side at 3.1-3.7 steps/s each
-and finished in about an hour together, so the grid takes about 14 hours that way.
+such 12k-step runs (cpu_recipe's ``act`` and ``fewt``) ran side by side at 3.0-3.7 steps/s each
+and finished in 65 minutes together (one ``fewt`` run alone with both threads: 4.0-4.25 steps/s),
+so the grid takes about 15 hours that way.
 """
 
 from __future__ import annotations
@@ -320,9 +321,10 @@ def _weight_figures(task: str, cells: dict[str, Cell], study: str, runs: Path, f
 def run_shards(todo: list[Cell], args, argv: list[str], log_dir: Path) -> None:
     """Run ``todo`` in ``args.jobs`` processes of one torch thread each (cells dealt out in turn).
 
-    The demonstrations are recorded first, so no two processes record the same task. On two cores,
-    two one-thread trainings run at 3.4-3.7 steps/s each, against about 4.4 for one training with
-    both threads (docs/results.md). Each shard logs to ``log_dir/shard<i>.log``.
+    The demonstrations are recorded first, so no two processes record the same task. On the 2-core
+    CPU, 2026-12-15: two one-thread 12k-step trainings side by side ran at 3.0-3.7 steps/s each
+    (6.3 together), where one ``fewt`` training with both threads ran at 4.0-4.25 (docs/results.md).
+    Each shard logs to ``log_dir/shard<i>.log``.
     """
     import subprocess
 
@@ -363,7 +365,7 @@ def main(argv: list[str] | None = None) -> None:
                          "'none' trains every cell here)")
     ap.add_argument("--jobs", type=int, default=1,
                     help="cells run at once, each shard in its own process with one torch thread and one "
-                         "rollout worker (2 on the 2-core CPU: about 1.6x the cells per hour)")
+                         "rollout worker (2 on the 2-core CPU: about 1.5x the cells per hour)")
     ap.add_argument("--shard", default=None, help=argparse.SUPPRESS)  # "i/n": the cells --jobs gives one process
     ap.add_argument("--plan", action="store_true", help="list the cells and what is done; run nothing")
     ap.add_argument("--report-only", action="store_true", help="only rebuild the tables and figures")

@@ -42,13 +42,14 @@ __all__ = ["QuickstartConfig", "QuickstartPlan", "plan", "quickstart"]
 
 SCALE = "cpu"
 EVAL_SEED = 10_000
-# Measured on the project's 2-core CPU (docs/results.md), seconds per unit.
-# Measured by `make demo` on the project's 2-core CPU, 2026-12-15 (runs/quickstart/stages/*.json):
-# 50 episodes in 203 s, 6976 steps in 1663 s, 20 chunk-queue rollouts in 77 s.
+# Measured by `make demo` on the project's 2-core CPU, 2026-12-15 (runs/quickstart/stages/*.json),
+# three runs: 50 episodes in 203-303 s, 0.24-0.32 s per step, 20 chunk-queue rollouts in 77-104 s,
+# the report in 6-7 s. The plan starts from these; training is then sized on the machine itself.
 RECORD_S_PER_EPISODE = 4.1  # TransferCube at 120x160, 2 workers
 TRAIN_S_PER_STEP = 0.24  # the cpu recipe at batch 8, bf16, channels_last
-EVAL_S_PER_ROLLOUT = 4.0  # chunk queue, 2 workers
-REPORT_S = 60.0
+EVAL_S_PER_ROLLOUT = 4.7  # chunk queue, 2 workers
+REPORT_S = 20.0
+CALIBRATION_START = 50  # steps before the timed ones: the first include the loader's start and kernel setup
 CALIBRATION_STEPS = 200  # inside the cpu recipe's 500 warm-up steps
 
 
@@ -99,7 +100,7 @@ def plan(budget_minutes: float, presets: tuple[str, ...] | None = None) -> Quick
     Up to 50 demonstrations (about a tenth of the budget) and 20 evaluation rollouts per policy
     (50 with a large budget); the rest trains. ACT is trained beside FEWT only when both fit at the
     recipe's full length: a shortened ACT beside a shortened FEWT would compare two unfinished
-    runs. 30 minutes: 50 episodes, FEWT alone for about 7k steps, 20 rollouts.
+    runs. 30 minutes: 50 episodes, FEWT alone for about 6k steps, 20 rollouts.
     """
     total = 60.0 * budget_minutes
     episodes = int(min(50, max(2, total * 0.12 / RECORD_S_PER_EPISODE)))
@@ -129,22 +130,24 @@ def decide_steps(out: Path, preset: str, p: QuickstartPlan, budget_minutes: floa
         presets_left: Training runs still to do, this one included (they share what is left equally).
         run: ``run(steps)`` trains (or resumes) this preset's run to ``steps`` and returns its summary.
 
-    A plan at or below ``CALIBRATION_STEPS`` is kept as it is. Otherwise ``run(CALIBRATION_STEPS)``
-    measures this machine's time per step (the warm-up's learning rate does not depend on the
-    total), and the run gets what the budget has left after the evaluations and the report, capped
-    at the recipe's steps.
+    A plan at or below ``CALIBRATION_STEPS`` is kept as it is. Otherwise ``run(CALIBRATION_START)``
+    then ``run(CALIBRATION_STEPS)`` measure this machine's time per step between the two (the
+    warm-up's learning rate does not depend on the total; the first steps, slower while the loader
+    and the kernels start, are left out of the rate but not of the time spent), and the run gets
+    what the budget has left after the evaluations and the report, capped at the recipe's steps.
     """
     path = out / "stages" / f"steps_{preset}.json"
     if path.exists():
         return int(json.loads(path.read_text())["steps"])
     steps, per_step = p.steps, None
     if p.steps > CALIBRATION_STEPS:
-        first = run(CALIBRATION_STEPS)
-        per_step = first["train_seconds"] / first["step"]
+        start, first = run(CALIBRATION_START), run(CALIBRATION_STEPS)
+        per_step = (first["train_seconds"] - start["train_seconds"]) / (first["step"] - start["step"])
         left = (60.0 * budget_minutes - spent_s - len(p.presets) * p.eval_episodes * EVAL_S_PER_ROLLOUT - REPORT_S)
-        steps = int(min(SCALES[SCALE].steps, max(CALIBRATION_STEPS, left / presets_left / per_step)))
-        logger.info("%s: %.3f s per step measured over %d steps; %.0f s left for %d run(s): %d steps", preset,
-                    per_step, CALIBRATION_STEPS, left, presets_left, steps)
+        more = (left / presets_left - first["train_seconds"]) / per_step
+        steps = int(min(SCALES[SCALE].steps, max(CALIBRATION_STEPS, CALIBRATION_STEPS + more)))
+        logger.info("%s: %.3f s per step measured over steps %d-%d; %.0f s left for %d run(s): %d steps", preset,
+                    per_step, CALIBRATION_START, CALIBRATION_STEPS, left, presets_left, steps)
     _finish(out, f"steps_{preset}", {"steps": steps, "seconds_per_step": per_step, "planned": p.steps})
     return steps
 

@@ -81,24 +81,35 @@ def test_report_cites_the_benchmarks_committed_rows():
 
 def test_steps_are_measured_on_the_machine_once_and_kept_on_resume(tmp_path):
     from fewt_policy import SCALES
-    from fewt_policy.quickstart import CALIBRATION_STEPS, EVAL_S_PER_ROLLOUT, REPORT_S, QuickstartPlan, decide_steps
+    from fewt_policy.quickstart import (
+        CALIBRATION_START,
+        CALIBRATION_STEPS,
+        EVAL_S_PER_ROLLOUT,
+        REPORT_S,
+        QuickstartPlan,
+        decide_steps,
+    )
 
-    def machine(seconds_per_step, calls=None):
-        def run(steps):
+    def machine(seconds_per_step, calls=None, startup=5.0):
+        def run(steps):  # a run's train_seconds: its slow start, then a steady rate
             if calls is not None:
                 calls.append(steps)
-            return {"step": steps, "train_seconds": seconds_per_step * steps}
+            return {"step": steps, "train_seconds": startup + seconds_per_step * steps}
         return run
 
     p = QuickstartPlan(episodes=50, steps=6000, eval_episodes=20, presets=("fewt",))
     calls = []
     steps = decide_steps(tmp_path, "fewt", p, 30, 300.0, 1, machine(0.5, calls))
-    assert calls == [CALIBRATION_STEPS]  # only the warm-up ran before the length was decided
-    assert steps == int((1800 - 300 - 20 * EVAL_S_PER_ROLLOUT - REPORT_S) / 0.5)
+    assert calls == [CALIBRATION_START, CALIBRATION_STEPS]  # only the warm-up ran before the length was decided
+    left = 1800 - 300 - 20 * EVAL_S_PER_ROLLOUT - REPORT_S
+    # the steady rate (0.5 s) sizes what is left after the calibration's real time (startup included)
+    assert steps == int(CALIBRATION_STEPS + (left - (5.0 + 0.5 * CALIBRATION_STEPS)) / 0.5)
+    assert 5.0 + 0.5 * steps == pytest.approx(left, abs=0.5)  # the run ends when the budget says
     # a resumed quickstart keeps its schedule, whatever this machine measures now
     assert decide_steps(tmp_path, "fewt", p, 30, 0.0, 1, machine(0.1)) == steps
     # two runs still to train share what is left; the recipe's length caps a fast machine
-    assert decide_steps(tmp_path / "two", "fewt", p, 30, 300.0, 2, machine(0.5)) == steps // 2
+    two = decide_steps(tmp_path / "two", "fewt", p, 30, 300.0, 2, machine(0.5))
+    assert 5.0 + 0.5 * two == pytest.approx(left / 2, abs=0.5)
     assert decide_steps(tmp_path / "fast", "fewt", p, 600, 0.0, 1, machine(0.01)) == SCALES["cpu"].steps
     tiny = QuickstartPlan(episodes=2, steps=50, eval_episodes=2, presets=("fewt",))
     assert decide_steps(tmp_path / "tiny", "fewt", tiny, 1, 0.0, 1, lambda s: pytest.fail("calibrated")) == 50
