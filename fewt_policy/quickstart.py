@@ -18,8 +18,9 @@ length, and otherwise the report cites the ACT numbers of ``benchmarks/cpu_recip
 
 The length of each training run is decided on the machine itself: after recording (whose real
 duration is known by then), the run trains its first ``CALIBRATION_STEPS`` steps, all inside the
-learning-rate warm-up, whose schedule does not depend on the run's length; their measured time
-per step sizes the rest to the budget that is left. The decision is written to
+learning-rate warm-up, whose schedule does not depend on the run's length; their time per step
+after the first ``CALIBRATION_START`` (which include the loader's start) sizes the rest to the
+budget that is left. The decision is written to
 ``stages/steps_<preset>.json``, so a resumed run keeps its schedule.
 """
 
