@@ -453,9 +453,13 @@ class BimanualEnv(gym.Env):
             self._renderer.close()
             self._renderer = None
 
-    def __del__(self) -> None:  # pragma: no cover - best effort; close() is the real API
-        with contextlib.suppress(Exception):
+    def __del__(self) -> None:  # best effort; close() is the real API
+        # Note: no module globals here. At interpreter exit they may already be None (a worker process's
+        # `contextlib.suppress` raised AttributeError from here after its rollouts had closed every env).
+        try:
             self.close()
+        except Exception:
+            pass
 
 
 class BimanualEEEnv(BimanualEnv):

@@ -51,6 +51,17 @@ def test_no_cameras_means_no_renderer():
     env.close()
 
 
+def test_del_needs_no_module_globals(monkeypatch):
+    # At interpreter exit a module's globals may be None before its objects are collected; __del__
+    # then must not look any of them up (an evaluation worker printed an AttributeError from it).
+    import sim_tasks.core as core
+
+    env = BimanualEnv(make_task("transfer_cube"), cameras=())
+    env.close()
+    monkeypatch.setattr(core, "contextlib", None)
+    env.__del__()  # raises AttributeError if it reaches for contextlib
+
+
 def test_same_seed_same_state_and_env_state_option():
     env = BimanualEnv(make_task("insertion"), cameras=())
     _, a = env.reset(seed=11)
