@@ -456,7 +456,7 @@ class BimanualEnv(gym.Env):
     def __del__(self) -> None:  # best effort; close() is the real API
         # Note: no module globals here. At interpreter exit they may already be None (a worker process's
         # `contextlib.suppress` raised AttributeError from here after its rollouts had closed every env).
-        try:
+        try:  # noqa: SIM105 - contextlib is a module global
             self.close()
         except Exception:
             pass
