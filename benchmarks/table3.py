@@ -40,7 +40,7 @@ about 1.8 hours; its rollouts (four times the pixels to render) were not measure
 (``--reuse-runs``). ``--jobs 2`` trains two cells at once with one thread each: on 2026-12-15 two
 such 12k-step runs (cpu_recipe's ``act`` and ``fewt``) ran side by side at 3.0-3.7 steps/s each
 and finished in 65 minutes together (one ``fewt`` run alone with both threads: 4.0-4.25 steps/s),
-so the grid takes about 15 hours that way.
+so the grid takes about 16 hours that way (24 h x 4.0-4.25 / 6.1).
 """
 
 from __future__ import annotations
@@ -323,7 +323,8 @@ def run_shards(todo: list[Cell], args, argv: list[str], log_dir: Path) -> None:
 
     The demonstrations are recorded first, so no two processes record the same task. On the 2-core
     CPU, 2026-12-15: two one-thread 12k-step trainings side by side ran at 3.0-3.7 steps/s each
-    (6.3 together), where one ``fewt`` training with both threads ran at 4.0-4.25 (docs/results.md).
+    (12k steps in 3880 and 3936 s: 6.1 together on average), where one ``fewt`` training with both
+    threads ran at 4.0-4.25 (docs/results.md).
     Each shard logs to ``log_dir/shard<i>.log``.
     """
     import subprocess
