@@ -176,6 +176,62 @@ def reuse_recipe_run(cell: Cell, args, run_dir: Path) -> Path | None:
     return source
 
 
+def import_recipe_result(cell: Cell, args, study: str) -> dict | None:
+    """This cell's result from ``benchmarks/cpu_recipe.py``'s committed JSON, when its weights are gone.
+
+    That script trains the same recipe (its results folder is named by the same digest, ``study``)
+    with the same seed on the same 50 TransferCube demonstrations, and rolls out its final weights
+    on the same 50 held-out seeds with the recipe's inference, so its per-stage counts are this
+    cell's. Only FE-EMA's alpha is missing (that script does not keep it). ``None`` where the cell
+    is not such a run, or the file does not match (another step count, rollout count, seeds or
+    inference).
+    """
+    from fewt_policy import SCALES
+
+    if (args.reuse_runs is None or args.steps is not None or args.demos != 50 or cell.task != "transfer_cube"
+            or cell.image_size != recipe_size()):
+        return None
+    steps = SCALES["cpu"].steps
+    source = Path(args.recipe_results) / study / f"{cell.preset}_seed{cell.seed}_step{steps:06d}.json"
+    if not source.exists():
+        return None
+    r = json.loads(source.read_text())
+    expected = {"task": cell.task, "step": steps, "episodes": args.episodes,
+                "eval_seeds": [EVAL_SEED, EVAL_SEED + args.episodes - 1], "inference": recipe_inference(cell.preset)}
+    if any(r.get(k) != v for k, v in expected.items()):
+        logger.warning("%s: %s does not match this cell (%s), not imported", cell.name, source,
+                       {k: r.get(k) for k in expected})
+        return None
+    n = r["episodes"]
+    return {
+        **asdict(cell), "study": study, "step": steps, "train_seconds": r.get("train_seconds"),
+        "train_episodes": None, "demos": args.demos, "episodes": n, "eval_seeds": r["eval_seeds"],
+        "stage_names": list(r["stage_success_rates"]),
+        "stage_counts": {k: round(v * n) for k, v in r["stage_success_rates"].items()},
+        "successes": r["successes"], "success_rate": r["success_rate"], "success_ci95": r["success_ci95"],
+        "eval_seconds": r.get("eval_seconds"), "inference": r["inference"], "alpha": {},
+        "policy_config": r["policy_config"], "commit": r["commit"], "trained_by": "benchmarks/cpu_recipe.py",
+        "imported_from": os.path.relpath(source, ROOT) if source.resolve().is_relative_to(ROOT) else str(source),
+    }
+
+
+def import_if_gone(cell: Cell, args, study: str, out: Path) -> bool:
+    """Write the cell from ``benchmarks/cpu_recipe.py``'s results when no weights of it are on this
+    machine (its run would be trained again otherwise); True if it was written."""
+    weights = [Path(args.runs) / study / cell.name / "last.safetensors"]
+    if args.reuse_runs is not None:
+        weights.append(Path(args.reuse_runs) / f"{cell.preset}_seed{cell.seed}" / "last.safetensors")
+    if any(w.exists() for w in weights):
+        return False
+    result = import_recipe_result(cell, args, study)
+    if result is None:
+        return False
+    write_json(out, result)
+    logger.info("%s: imported from %s (trained and rolled out by benchmarks/cpu_recipe.py)", cell.name,
+                result["imported_from"])
+    return True
+
+
 def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
     """Record (if needed), train (or resume), evaluate the final weights; write and return the result."""
     from fewt_policy.evaluate import EvalConfig, evaluate
@@ -364,6 +420,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--reuse-runs", default=None,
                     help="benchmarks/cpu_recipe.py's runs of this recipe (default: runs/cpu_recipe/<recipe>; "
                          "'none' trains every cell here)")
+    ap.add_argument("--recipe-results", default="docs/results/cpu_recipe",
+                    help="benchmarks/cpu_recipe.py's results: a cell it ran whose weights are gone is imported "
+                         "from there (disabled with --reuse-runs none)")
     ap.add_argument("--jobs", type=int, default=1,
                     help="cells run at once, each shard in its own process with one torch thread and one "
                          "rollout worker (2 on the 2-core CPU: about 1.5x the cells per hour)")
@@ -393,6 +452,8 @@ def main(argv: list[str] | None = None) -> None:
         for c in cells:
             print(f"{'done' if c not in todo else 'todo'}  {c.tier:10s} {c.name}")
         return
+    if not args.report_only and args.shard is None:
+        todo = [c for c in todo if not import_if_gone(c, args, study, results / f"{c.name}.json")]
     if args.shard is not None:
         index, count = map(int, args.shard.split("/"))
         todo = todo[index::count]

@@ -90,3 +90,53 @@ def test_a_finished_recipe_run_is_copied_not_trained_again(tmp_path):
     # an unfinished recipe run is not the cell's
     save_checkpoint(source / "last.safetensors", policy, step=SCALES["cpu"].steps - 1)
     assert table3.reuse_recipe_run(cell, args, tmp_path / "fresh") is None
+
+
+def test_a_recipe_run_whose_weights_are_gone_is_imported_from_its_committed_result(tmp_path):
+    # On a new machine benchmarks/cpu_recipe.py's runs are gone but its committed JSON files are not:
+    # the cell takes that run's counts (same recipe digest, seed, data, rollout seeds and inference).
+    import argparse
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import table3
+
+    from fewt_policy import SCALES
+    from fewt_policy.checkpoint import save_checkpoint
+
+    study = SCALES["cpu"].digest()
+    recipe = tmp_path / "cpu_recipe" / study
+    recipe.mkdir(parents=True)
+    steps = SCALES["cpu"].steps
+    source = {"preset": "act", "seed": 0, "step": steps, "task": "transfer_cube", "train_seconds": 2900.0,
+              "episodes": 50, "eval_seeds": [10_000, 10_049], "successes": 39, "success_rate": 0.78,
+              "success_ci95": [0.65, 0.87],
+              "stage_success_rates": {"touched": 1.0, "lifted": 0.94, "transfer attempted": 0.8, "transferred": 0.78},
+              "inference": table3.recipe_inference("act"), "eval_seconds": 186.0, "policy_config": {"x": 1},
+              "commit": "d85aba4"}
+    (recipe / f"act_seed0_step{steps:06d}.json").write_text(json.dumps(source))
+    args = argparse.Namespace(reuse_runs=str(tmp_path / "recipe_runs"), recipe_results=str(tmp_path / "cpu_recipe"),
+                              steps=None, demos=50, episodes=50, runs=str(tmp_path / "runs"))
+    cell = table3.Cell("transfer_cube", table3.recipe_size(), "act", 0, "primary")
+    out = tmp_path / "results" / f"{cell.name}.json"
+    assert table3.import_if_gone(cell, args, study, out)
+    r = json.loads(out.read_text())
+    assert r["stage_counts"] == {"touched": 50, "lifted": 47, "transfer attempted": 40, "transferred": 39}
+    assert r["successes"] == 39 and r["commit"] == "d85aba4" and r["trained_by"] == "benchmarks/cpu_recipe.py"
+    assert r["tier"] == "primary" and r["alpha"] == {}
+    assert r["imported_from"].endswith(f"act_seed0_step{steps:06d}.json")
+    assert table3.RESULT_NAME.fullmatch(out.name)
+    # nothing to import for another seed, a smoke run, another rollout count or other inference
+    assert not table3.import_if_gone(table3.Cell("transfer_cube", table3.recipe_size(), "act", 1, "primary"), args,
+                                     study, tmp_path / "o1.json")
+    for change in ({"steps": 3}, {"episodes": 20}, {"reuse_runs": None}):
+        assert not table3.import_if_gone(cell, argparse.Namespace(**{**vars(args), **change}), study,
+                                         tmp_path / "o2.json")
+    (recipe / f"act_seed0_step{steps:06d}.json").write_text(json.dumps({**source, "inference": {"n_action_steps": 50}}))
+    assert not table3.import_if_gone(cell, args, study, tmp_path / "o3.json")
+    # weights on this machine are rolled out again instead (they also give FE-EMA's alpha)
+    (recipe / f"act_seed0_step{steps:06d}.json").write_text(json.dumps(source))
+    from fewt_policy import make_policy
+
+    save_checkpoint(tmp_path / "recipe_runs" / "act_seed0" / "last.safetensors", make_policy("act", "cpu"), step=steps)
+    assert not table3.import_if_gone(cell, args, study, tmp_path / "o4.json")
+    assert not list(tmp_path.glob("o*.json"))
