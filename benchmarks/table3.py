@@ -327,9 +327,9 @@ def figures(rows: list[dict], study: str, runs: Path, results: Path, fig_dir: Pa
 
     made = []
     primary = [r for r in rows if r["tier"] == "primary"]
-    hist = {f"{r['task']} seed {r['seed']}": {m: (np.array([s for s, _ in v]), np.array([a for _, a in v]))
-                                               for m, v in r["alpha"].items()}
-            for r in primary if r["preset"] == "fewt" and r["alpha"]}
+    hist = {f"{r['preset']} {r['task']} seed {r['seed']}":
+            {m: (np.array([s for s, _ in v]), np.array([a for _, a in v])) for m, v in r["alpha"].items()}
+            for r in primary if r["alpha"]}  # the FE-EMA rows: fe_ema_act and fewt
     if hist:
         made.append(plot_alpha(hist, fig_dir / f"alpha_{study}.png"))
     for task in TASKS:
