@@ -86,6 +86,8 @@ def main() -> None:
         ("batchnorm bf16 + channels_last", "batchnorm", True, True, False),
         ("groupnorm fp32", "groupnorm", False, False, False),
         ("groupnorm bf16", "groupnorm", True, False, False),
+        ("groupnorm fp32 + channels_last", "groupnorm", False, True, False),
+        ("groupnorm bf16 + channels_last (recipe)", "groupnorm", True, True, False),
     ]
     if not args.no_compile:
         variants.append(("batchnorm bf16 + compile", "batchnorm", True, False, True))

@@ -234,6 +234,8 @@ def import_if_gone(cell: Cell, args, study: str, out: Path) -> bool:
 
 def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
     """Record (if needed), train (or resume), evaluate the final weights; write and return the result."""
+    import torch
+
     from fewt_policy.evaluate import EvalConfig, evaluate
     from fewt_policy.train import TrainConfig, load_checkpoint, train
 
@@ -262,6 +264,8 @@ def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
         "successes": round(r["success_rate"] * n), "success_rate": r["success_rate"],
         "success_ci95": r["success_ci95"], "eval_seconds": r["seconds"],
         "inference": inference,
+        # the recipe's bf16 autocast holds only where the CPU has it natively (fewt_policy.train.native_bf16)
+        "bf16": ckpt["train_config"].get("bf16"), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "alpha": _alpha(run_dir), "policy_config": ckpt["config"], "commit": git_commit(),
         "trained_by": "benchmarks/cpu_recipe.py" if reused else "benchmarks/table3.py",
     }

@@ -37,7 +37,8 @@ class Scale:
         policy: ``FEWTConfig`` overrides: resolution, widths, learning rates and schedule,
             augmentation, and the inference mode the checkpoint is evaluated with.
         steps: Gradient steps of a run (``fewt train --steps`` overrides).
-        bf16: bfloat16 autocast in training.
+        bf16: bfloat16 autocast in training, where the hardware computes bf16 natively (AMX or
+            AVX-512 bf16 CPUs, Ampere+ GPUs; ``fewt_policy.train.native_bf16``); fp32 elsewhere.
         channels_last: NHWC backbone in training.
         val_fraction: Fraction of the episodes held out for the validation loss (``fewt train
             --val-fraction`` overrides). 0 trains on every episode.
@@ -102,7 +103,7 @@ SCALES: dict[str, Scale] = {
         steps=12_000,
         bf16=True,
         channels_last=True,
-        description="from scratch on a 2-core CPU: 120x160, width 128, bf16, about an hour",
+        description="from scratch on a 2-core CPU: 120x160, width 128, bf16 where native, about an hour",
     ),
 }
 

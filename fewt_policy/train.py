@@ -38,8 +38,8 @@ from .presets import SCALES, make_config
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["TrainConfig", "train", "lr_factor", "save_checkpoint", "load_checkpoint", "load_policy", "alpha_values",
-           "CheckpointError", "CHECKPOINT_FORMAT"]
+__all__ = ["TrainConfig", "train", "native_bf16", "lr_factor", "save_checkpoint", "load_checkpoint", "load_policy",
+           "alpha_values", "CheckpointError", "CHECKPOINT_FORMAT"]
 
 @dataclass
 class TrainConfig:
@@ -66,7 +66,11 @@ class TrainConfig:
             evaluate success along training.
         log_every: Log scalars every this many steps.
         num_workers: DataLoader workers.
-        bf16: bfloat16 autocast (``None``: the scale's).
+        bf16: bfloat16 autocast. ``None``: the scale's, on hardware that computes in bf16 natively
+            (``native_bf16``); elsewhere fp32, since emulated bf16 is slower than fp32 (the ``cpu``
+            recipe's step on an AVX2-only CPU: 4.7-5.2 s in bf16 against 0.33-0.37 s in fp32,
+            docs/benchmarks.md). ``True`` forces it everywhere, with a warning where it is emulated.
+            The run's ``config.json`` and checkpoints record what was used.
         channels_last: Backbone weights and activations in NHWC (``None``: the scale's).
         compile: ``torch.compile`` the network.
         device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
@@ -105,8 +109,6 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.scale must be one of {sorted(SCALES)}; got {self.scale!r}")
         if self.steps is None:
             self.steps = SCALES[self.scale].steps
-        if self.bf16 is None:
-            self.bf16 = SCALES[self.scale].bf16
         if self.channels_last is None:
             self.channels_last = SCALES[self.scale].channels_last
         if self.val_fraction is None:
@@ -296,6 +298,36 @@ def _validate(policy: FEWTPolicy, dataset: EpisodeDataset, cfg: TrainConfig, bat
     return float(np.mean(losses))
 
 
+def native_bf16(device: torch.device | str) -> bool:
+    """Whether ``device`` computes bfloat16 natively, so autocast to it is faster than fp32.
+
+    CPUs: AMX tiles or AVX-512 bf16 (oneDNN's bf16 kernels); without them (AVX2-only x86, say)
+    bf16 is emulated and the ``cpu`` recipe's step is 14x slower than fp32. CUDA: what
+    ``torch.cuda.is_bf16_supported`` says (Ampere and newer).
+    """
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    if device.type == "cpu":
+        checks = [getattr(torch.cpu, name, None) for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported")]
+        return any(check() for check in checks if check is not None)
+    return False
+
+
+def _resolve_bf16(cfg: TrainConfig, device: torch.device) -> bool:
+    """``cfg.bf16``, with ``None`` turned into the scale's choice where ``device`` supports it."""
+    native = native_bf16(device)
+    if cfg.bf16 is None:
+        if SCALES[cfg.scale].bf16 and not native:
+            logger.warning("the %r recipe trains in bf16 autocast, but %s has no native bf16 (no AMX or "
+                           "AVX-512 bf16 on a CPU); training in fp32, which is faster there", cfg.scale, device)
+        return SCALES[cfg.scale].bf16 and native
+    if cfg.bf16 and not native:
+        logger.warning("bf16 autocast asked for on %s, which emulates bf16: expect it to be much slower than "
+                       "fp32 (--no-bf16)", device)
+    return cfg.bf16
+
+
 def _device(cfg: TrainConfig, local_rank: int) -> torch.device:
     if cfg.device == "auto":
         return torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
@@ -309,6 +341,7 @@ class _Trainer:
         self.cfg = cfg
         self.rank, self.local_rank, self.world = _dist_info()
         self.device = _device(cfg, self.local_rank)
+        cfg.bf16 = _resolve_bf16(cfg, self.device)  # before config.json and checkpoints record it
         if self.world > 1 and not dist.is_initialized():
             dist.init_process_group(backend="nccl" if self.device.type == "cuda" else "gloo")
         self.out = Path(cfg.out)

@@ -365,6 +365,32 @@ def test_bf16_autocast_training_runs(tiny_data, tmp_path):
     assert len(losses) == 2 and all(np.isfinite(v) for _, v in losses)
 
 
+@pytest.mark.parametrize("amx, avx512_bf16", [(False, False), (True, False), (False, True)])
+def test_the_recipe_uses_bf16_only_where_the_cpu_computes_it_natively(tiny_data, tmp_path, monkeypatch, caplog,
+                                                                       amx, avx512_bf16):
+    # Emulated bf16 (an AVX2-only CPU) made the cpu recipe's step 14x slower than fp32: 12k steps
+    # would take 16 h. The recipe's bf16 holds where AMX or AVX-512 bf16 is there, fp32 elsewhere;
+    # an explicit bf16=True is kept (with a warning); the run records what it used.
+    from fewt_policy import SCALES
+    from fewt_policy.train import native_bf16
+
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16)
+    native = amx or avx512_bf16
+    assert native_bf16("cpu") is native
+    assert SCALES["cpu"].bf16 and not SCALES["full"].bf16
+    for scale, asked, expected, warns in [("cpu", None, native, not native), ("full", None, False, False),
+                                          ("cpu", True, True, not native), ("cpu", False, False, False)]:
+        out = tmp_path / f"{scale}_{asked}"
+        caplog.clear()
+        with caplog.at_level("WARNING", logger="fewt_policy.train"):
+            train(_train_cfg(tiny_data, out, steps=1, scale=scale, bf16=asked, device="cpu", val_every=1,
+                             save_every=1))
+        recorded = json.loads((out / "config.json").read_text())["train"]["bf16"]
+        assert recorded is expected, (scale, asked)
+        assert any("bf16" in r.getMessage() for r in caplog.records) is warns, (scale, asked, caplog.text)
+
+
 @pytest.mark.slow
 def test_torch_compile_training_matches_eager_and_checkpoints_load(tiny_data, tmp_path):
     # No randomness inside the model (compiled code draws random numbers from its own generator).

@@ -26,6 +26,7 @@ def _run(tmp: Path, *extra: str) -> subprocess.CompletedProcess:
 
 def test_tiny_grid_writes_results_and_resumes(tmp_path):
     from fewt_policy import SCALES
+    from fewt_policy.train import native_bf16
 
     first = _run(tmp_path, "--jobs", "2")  # one cell per process, one thread each
     (study,) = list((tmp_path / "results").iterdir())
@@ -42,6 +43,7 @@ def test_tiny_grid_writes_results_and_resumes(tmp_path):
         assert r["stage_names"] == ["touched", "lifted", "transfer attempted", "transferred"]
         assert all(a >= b for a, b in zip(counts, counts[1:])) and counts[-1] == r["successes"]
         assert r["commit"] and r["train_seconds"] > 0 and r["policy_config"]["image_size"] == [120, 160]
+        assert r["bf16"] is native_bf16("cpu")  # the recipe's precision as this CPU ran it
     fewt = json.loads(files[1].read_text())
     assert fewt["alpha"] and all(len(v) >= 1 for v in fewt["alpha"].values())  # FE-EMA's alpha was logged
     assert json.loads(files[0].read_text())["alpha"] == {}  # ACT has no FE-EMA
