@@ -41,6 +41,13 @@ about 1.8 hours; its rollouts (four times the pixels to render) were not measure
 such 12k-step runs (cpu_recipe's ``act`` and ``fewt``) ran side by side at 3.0-3.7 steps/s each
 and finished in 65 minutes together (one ``fewt`` run alone with both threads: 4.0-4.25 steps/s),
 so the grid takes about 16 hours that way (24 h x 4.0-4.25 / 6.1).
+
+Those are AMX numbers. On a CPU without native bf16 (2026-12-16: an AVX2-only AMD EPYC) the
+recipe trains in fp32 at 0.33-0.35 s per step with two threads (docs/benchmarks.md), about 70
+minutes per 120x160 cell alone, so the grid costs about 1.3x as much there; each result records
+``bf16`` and ``cpu_capability``. A cell that ``benchmarks/cpu_recipe.py`` already ran (TransferCube
+``act`` and ``fewt``, seed 0) is imported from its committed result JSON when its weights are not
+on the machine (``import_recipe_result``).
 """
 
 from __future__ import annotations

@@ -168,7 +168,14 @@ def write_report(out: Path, task: str, presets: Sequence[str], image_size: tuple
                  if train_cfg.temporal_ensemble_coeff is not None else f"chunks of {train_cfg.action_steps}")
     trained = ", ".join(f"`{p}` {steps[p]} steps" for p in presets)
     shift = f"random shift of {train_cfg.augment_shift} px" if train_cfg.augment_shift else "no augmentation"
-    laid_out = json.loads((out / presets[0] / "config.json").read_text())["train"].get("schedule_steps")
+    run_cfg = json.loads((out / presets[0] / "config.json").read_text())["train"]
+    laid_out = run_cfg.get("schedule_steps")
+    # what the run used: the recipe's bf16 only where the CPU computes it natively (native_bf16)
+    precision = "bf16" if run_cfg.get("bf16") else "fp32 (this machine has no native bf16)"
+    timed = json.loads((out / "stages" / f"steps_{presets[0]}.json").read_text()).get("seconds_per_step") if (
+        out / "stages" / f"steps_{presets[0]}.json").exists() else None
+    if timed:
+        precision += f", {timed:.2f} s per step timed on this machine"
     schedule = f"{train_cfg.lr_schedule} learning rate {train_cfg.lr:g}"
     if laid_out and laid_out > steps[presets[0]]:
         schedule += f" laid out over the recipe's {laid_out} steps and stopped where the budget ends"
@@ -179,7 +186,7 @@ def write_report(out: Path, task: str, presets: Sequence[str], image_size: tuple
 - Data: {record['episodes']} scripted episodes of {record['episode_len']} steps at {image_size[0]}x{image_size[1]}
   (top camera); scripted success while recording {100 * record['success_rate']:.0f}%.
 - Training: the `cpu` recipe from random initialisation ({trained}, batch {train_cfg.batch_size},
-  {schedule}, {shift}, bf16),
+  {schedule}, {shift}, {precision}),
   the last weights evaluated. The paper trains ~10k steps at 480x640 from ImageNet weights.
 - Evaluation: {n_eval} rollouts per policy on held-out seeds, {inference}. A success rate from so few
   rollouts is known only to within its interval:

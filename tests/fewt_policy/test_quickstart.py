@@ -14,6 +14,7 @@ def test_micro_quickstart_report_and_resume(tmp_path):
     from PIL import Image
 
     from fewt_policy.quickstart import QuickstartConfig, plan, quickstart
+    from fewt_policy.train import native_bf16
 
     cfg = QuickstartConfig(budget_minutes=0.3, out=str(tmp_path / "qs"), workers=1, presets=("fewt", "act"),
                            progress=False)
@@ -37,6 +38,8 @@ def test_micro_quickstart_report_and_resume(tmp_path):
         assert f"| {preset} |" in md
     assert res["train_act"]["step"] == res["train_fewt"]["step"] == p.steps
     assert "chunks of 100" in md and "120x160" in md  # the cpu recipe's inference and resolution
+    # the precision the run used, not the recipe's wish (fp32 where the CPU has no native bf16)
+    assert (", bf16)" in md) is native_bf16("cpu") and ("fp32 (this machine" in md) is not native_bf16("cpu")
     assert "**Goal**" in md and "not met" in md  # a micro run never reaches 60% of 20 rollouts
 
     t0 = time.perf_counter()
