@@ -170,10 +170,11 @@ def write_report(out: Path, task: str, presets: Sequence[str], image_size: tuple
     shift = f"random shift of {train_cfg.augment_shift} px" if train_cfg.augment_shift else "no augmentation"
     run_cfg = json.loads((out / presets[0] / "config.json").read_text())["train"]
     laid_out = run_cfg.get("schedule_steps")
-    # what the run used: the recipe's bf16 only where the CPU computes it natively (native_bf16)
+    # What the run used: the quickstart leaves bf16 to the recipe, which takes it only where the
+    # machine computes it natively (train.native_bf16).
     precision = "bf16" if run_cfg.get("bf16") else "fp32 (this machine has no native bf16)"
-    timed = json.loads((out / "stages" / f"steps_{presets[0]}.json").read_text()).get("seconds_per_step") if (
-        out / "stages" / f"steps_{presets[0]}.json").exists() else None
+    steps_file = out / "stages" / f"steps_{presets[0]}.json"
+    timed = json.loads(steps_file.read_text()).get("seconds_per_step") if steps_file.exists() else None
     if timed:
         precision += f", {timed:.2f} s per step timed on this machine"
     schedule = f"{train_cfg.lr_schedule} learning rate {train_cfg.lr:g}"
