@@ -156,6 +156,13 @@ def _alpha(run_dir: Path, every: int = 100) -> dict[str, list[list[float]]]:
     return out
 
 
+def _is_recipe_run(cell: Cell, args) -> bool:
+    """Whether ``benchmarks/cpu_recipe.py`` trains this cell (TransferCube, the recipe's resolution,
+    steps and 50 demonstrations), and reusing its runs is allowed."""
+    return (args.reuse_runs is not None and args.steps is None and args.demos == 50 and cell.task == "transfer_cube"
+            and cell.image_size == recipe_size())
+
+
 def reuse_recipe_run(cell: Cell, args, run_dir: Path) -> Path | None:
     """Copy the finished ``benchmarks/cpu_recipe.py`` run of this cell into ``run_dir``, if there is one.
 
@@ -168,8 +175,7 @@ def reuse_recipe_run(cell: Cell, args, run_dir: Path) -> Path | None:
     from fewt_policy import SCALES
     from fewt_policy.train import load_checkpoint
 
-    if (args.reuse_runs is None or args.steps is not None or args.demos != 50 or cell.task != "transfer_cube"
-            or cell.image_size != recipe_size() or (run_dir / "last.safetensors").exists()):
+    if not _is_recipe_run(cell, args) or (run_dir / "last.safetensors").exists():
         return None
     source = Path(args.reuse_runs) / f"{cell.preset}_seed{cell.seed}"
     last = source / "last.safetensors"
@@ -195,8 +201,7 @@ def import_recipe_result(cell: Cell, args, study: str) -> dict | None:
     """
     from fewt_policy import SCALES
 
-    if (args.reuse_runs is None or args.steps is not None or args.demos != 50 or cell.task != "transfer_cube"
-            or cell.image_size != recipe_size()):
+    if not _is_recipe_run(cell, args):
         return None
     steps = SCALES["cpu"].steps
     source = Path(args.recipe_results) / study / f"{cell.preset}_seed{cell.seed}_step{steps:06d}.json"
