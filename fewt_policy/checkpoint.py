@@ -28,7 +28,8 @@ import torch
 
 from sim_tasks.atomic import atomic_write
 
-__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "save_checkpoint", "load_checkpoint", "file_sha256"]
+__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "save_checkpoint", "load_checkpoint", "peek_checkpoint",
+           "file_sha256"]
 
 CHECKPOINT_FORMAT = 2
 _LEGACY_FORMAT = 1
@@ -105,6 +106,14 @@ def save_checkpoint(path: str | os.PathLike, policy: torch.nn.Module, **state: A
     return atomic_write(path, lambda tmp: save_file(tensors, str(tmp), metadata=metadata))
 
 
+def _check_format(path: Path, meta: Mapping[str, str]) -> None:
+    if meta.get("format") != str(CHECKPOINT_FORMAT) or "config" not in meta:
+        raise CheckpointError(
+            f"{str(path)!r} has checkpoint format {meta.get('format')!r} (package {meta.get('version')!r}); "
+            f"this version ({_version()}) reads format {CHECKPOINT_FORMAT}"
+        )
+
+
 def _load_safetensors(path: Path) -> dict[str, Any]:
     from safetensors import safe_open
 
@@ -114,11 +123,7 @@ def _load_safetensors(path: Path) -> dict[str, Any]:
             tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 - safe_open has no __iter__
     except Exception as err:  # noqa: BLE001 - safetensors raises several types for a damaged file
         raise CheckpointError(f"checkpoint {str(path)!r} cannot be read (truncated or corrupt?): {err}") from err
-    if meta.get("format") != str(CHECKPOINT_FORMAT) or "config" not in meta:
-        raise CheckpointError(
-            f"{str(path)!r} has checkpoint format {meta.get('format')!r} (package {meta.get('version')!r}); "
-            f"this version ({_version()}) reads format {CHECKPOINT_FORMAT}"
-        )
+    _check_format(path, meta)
     try:
         config = json.loads(meta["config"])
         state = _join(json.loads(meta.get("state", "{}")), tensors)
@@ -168,6 +173,38 @@ def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     if head == _MAGIC_ZIP or head[:1] == b"\x80":  # torch.save's zip container, or a raw pickle
         return _load_legacy(path)
     return _load_safetensors(path)  # neither: let safetensors name what is wrong
+
+
+def peek_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    """The policy config and the plain top-level resume state (``step``, ``train_seconds``, ...) of a
+    checkpoint, without reading its tensors: cheap enough to list many runs' progress.
+
+    Entries of the resume state that hold tensors or containers (optimiser, RNG states) are left out.
+
+    Raises:
+        CheckpointError: as :func:`load_checkpoint`.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
+    if not _looks_like_safetensors(path):
+        ckpt = load_checkpoint(path)  # the legacy format has no separate header to read
+        return {k: v for k, v in ckpt.items() if k == "config" or v is None or isinstance(v, (bool, int, float, str))}
+    from safetensors import safe_open
+
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+    except Exception as err:  # noqa: BLE001 - safetensors raises several types for a damaged file
+        raise CheckpointError(f"checkpoint {str(path)!r} cannot be read (truncated or corrupt?): {err}") from err
+    _check_format(path, meta)
+    try:
+        config, state = json.loads(meta["config"]), json.loads(meta.get("state", "{}"))
+    except json.JSONDecodeError as err:
+        raise CheckpointError(f"{str(path)!r}: damaged metadata: {err}") from err
+    top = dict(state.get("__dict__", [])) if isinstance(state, dict) else {}
+    plain = {k: v for k, v in top.items() if v is None or isinstance(v, (bool, int, float, str))}
+    return {"format": CHECKPOINT_FORMAT, "version": meta.get("version"), "config": config, **plain}
 
 
 def _looks_like_safetensors(path: Path) -> bool:

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 
+from fewt_policy.checkpoint import peek_checkpoint
 from fewt_policy.dataset import (
     ChunkSampler,
     DatasetError,
@@ -231,6 +232,10 @@ def test_seeded_runs_repeat_and_checkpoint_round_trip(tiny_data, tmp_path):
     for name in ("last.safetensors", "best.safetensors"):
         ckpt = load_checkpoint(tmp_path / "a" / name)
         assert {"model", "optimizer", "rng", "step", "config", "version", "format"} <= set(ckpt)
+        peek = peek_checkpoint(tmp_path / "a" / name)  # the header only: config and plain state, no tensors
+        assert peek["step"] == ckpt["step"] and peek["config"] == ckpt["config"]
+        assert peek["train_seconds"] == ckpt["train_seconds"] and peek["format"] == ckpt["format"]
+        assert not {"model", "optimizer", "rng"} & set(peek)
     policy = load_policy(tmp_path / "a" / "best.safetensors")
     assert policy.actions_std.ne(1).any()  # normalisation stats travel inside
     obs = {"qpos": torch.zeros(1, 14), "images": torch.rand(1, 1, 3, 64, 64)}
@@ -256,8 +261,13 @@ def test_bad_checkpoints_raise(tiny_data, tmp_path):
     last = tmp_path / "r" / "last.safetensors"
     broken = tmp_path / "broken.safetensors"
     broken.write_bytes(last.read_bytes()[:1000])
-    with pytest.raises(CheckpointError, match="cannot be read"):
-        load_policy(broken)
+    for read in (load_policy, peek_checkpoint):
+        with pytest.raises(CheckpointError, match="cannot be read"):
+            read(broken)
+        with pytest.raises(CheckpointError, match="does not exist"):
+            read(tmp_path / "nothing.safetensors")
+        with pytest.raises(CheckpointError, match="format '99'"):
+            read(_rewrite(last, tmp_path / "future.safetensors", format="99"))
     with pytest.raises(CheckpointError, match="does not exist"):
         load_policy(tmp_path / "nothing.safetensors")
     with pytest.raises(CheckpointError, match="format '99'"):
@@ -304,6 +314,8 @@ def test_legacy_pickle_checkpoints_still_load_safely(tiny_data, tmp_path):
     (tmp_path / "r" / "last.safetensors").unlink()
     old = load_checkpoint(tmp_path / "r" / "last.pt")
     assert old["step"] == 3 and np.array_equal(old["rng"]["numpy"][1], rng["numpy"][1])
+    peek = peek_checkpoint(tmp_path / "r" / "last.pt")
+    assert peek["step"] == 3 and "rng" not in peek and "model" not in peek
     train(_train_cfg(tiny_data, tmp_path / "r", steps=4, resume=True))  # resumes from the legacy file
     assert load_checkpoint(tmp_path / "r" / "last.safetensors")["step"] == 4
 
