@@ -22,10 +22,11 @@ seed<n>.json`` (config, commit, steps, wall-clock, per-stage counts, FE-EMA's al
 where ``<study>`` is the recipe's digest (with the step, demonstration and rollout counts appended
 when they are overridden, so a smoke run never mixes with the study). A rerun skips finished cells
 and resumes an interrupted training run from its last checkpoint, so the study can be stopped and
-continued on another machine as long as the JSON files are committed. Figures that need trained
-weights (Grad-CAM of ACT vs FEWT, Fig. 3; TS-DWT's frequency attention, Fig. 7) are drawn when
-the weights are there and kept under ``docs/figures/table3/``; the table, Fig. 6 (alpha) and Fig. 8
-(success over seeds) are rebuilt from the JSON files alone.
+continued on another machine as long as the JSON files are committed. What the figures
+need from the trained weights (Grad-CAM and LayerCAM maps for Fig. 3, TS-DWT's attention for
+Fig. 7) is kept beside each result as ``<cell>.analysis.npz`` (``save_analysis``), so ACT's and
+FEWT's maps meet in one panel even when the cells trained on different machines; the table and
+every figure (under ``docs/figures/table3/``) are rebuilt from those files alone.
 
 Cost, estimated from measurements on the project's 2-core CPU (docs/results.md, 2026-12-15):
 a 120x160 cell trains 12k steps in about 55 minutes (0.27 s per step with validation and
@@ -47,7 +48,12 @@ recipe trains in fp32 at 0.33-0.35 s per step with two threads (docs/benchmarks.
 minutes per 120x160 cell alone, so the grid costs about 1.3x as much there; each result records
 ``bf16`` and ``cpu_capability``. A cell that ``benchmarks/cpu_recipe.py`` already ran (TransferCube
 ``act`` and ``fewt``, seed 0) is imported from its committed result JSON when its weights are not
-on the machine (``import_recipe_result``).
+on the machine (``import_recipe_result``). Two one-thread cells side by side (``--jobs 2``) ran at
+1.6-1.7 steps/s each there (2026-12-16, Insertion ``act`` and ``fewt``), 3.3 together against 2.86
+for one cell alone: only 1.15x the cells per hour on that CPU, where AMX machines gave 1.5x.
+
+``--plan`` lists every cell, the step its checkpoint reached, and the time left, priced from the
+finished cells of the same resolution on a CPU of the same capability (``plan``).
 """
 
 from __future__ import annotations
@@ -73,7 +79,12 @@ SECONDARY = ("ema_act", "ts_dwt_act", "ema_ts_dwt_act")
 ROWS = ("act", "ema_act", "fe_ema_act", "ts_dwt_act", "ema_ts_dwt_act", "fewt")  # Table III's order
 TIERS = ("primary", "secondary", "resolution")
 RESOLUTION_CHECK = (240, 320)
+# A training step at 240x320 costs 1.85x one at 120x160 (0.48 against 0.26 s, fewt's recipe step at batch 8,
+# bench_train_step._variant): what --plan prices a resolution with no finished cell at.
+STEP_COST = {RESOLUTION_CHECK: 1.85}
 EVAL_SEED = 10_000
+ANALYSIS = ".analysis.npz"  # a cell's Fig. 3 / Fig. 7 inputs (save_analysis), beside its result JSON
+CAM_METHODS = ("gradcam", "layercam")
 # At 120x160 (top camera, docs/figures/table3/first_frames_120x160.png) the cube is 4x4 px, the
 # peg 12x1-2 px and the socket 12x4 px: both are as visible as the cube, so Insertion uses the
 # recipe's resolution too. Its last stage needs the peg within the socket's 8 mm clearance, under
@@ -263,6 +274,7 @@ def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
     ckpt_path = run_dir / "last.safetensors"
     ckpt = load_checkpoint(ckpt_path)
     inference = recipe_inference(cell.preset, **overrides)
+    train_threads = torch.get_num_threads()  # before evaluate, which sets its own
     r = evaluate(EvalConfig(ckpt=str(ckpt_path), task=cell.task, episodes=args.episodes, seed=EVAL_SEED,
                             workers=args.workers, **inference,
                             out=str(run_dir / f"eval_{study}.json"), progress=args.progress))
@@ -278,10 +290,15 @@ def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
         "inference": inference,
         # the recipe's bf16 autocast holds only where the CPU has it natively (fewt_policy.train.native_bf16)
         "bf16": ckpt["train_config"].get("bf16"), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "torch_threads": train_threads,  # 1: trained beside another cell (--jobs 2)
         "alpha": _alpha(run_dir), "policy_config": ckpt["config"], "commit": git_commit(),
         "trained_by": "benchmarks/cpu_recipe.py" if reused else "benchmarks/table3.py",
     }
     write_json(out, result)
+    try:  # the result stands without it; fill_analyses retries while the weights are there
+        save_analysis(run_dir, analysis_file(out.parent, cell))
+    except Exception:
+        logger.exception("%s: its Grad-CAM / TS-DWT analysis failed; the report retries it", cell.name)
     return result
 
 
@@ -336,7 +353,8 @@ def _cell(row: dict) -> Cell:
 
 
 def figures(rows: list[dict], study: str, runs: Path, results: Path, fig_dir: Path) -> list[Path]:
-    """Fig. 6 and Fig. 8 from the JSON files; Fig. 3 and Fig. 7 where the trained weights are still there."""
+    """Fig. 6 and Fig. 8 from the JSON files; Fig. 3 and Fig. 7 from the cells' kept analyses (made first for
+    the cells that have none and whose weights are still there)."""
     import numpy as np
 
     from fewt_policy.analysis.plots import plot_alpha, plot_success_distributions
@@ -354,40 +372,174 @@ def figures(rows: list[dict], study: str, runs: Path, results: Path, fig_dir: Pa
         groups = {p: g for p, g in groups.items() if g}
         if groups:
             made.append(plot_success_distributions(groups, fig_dir / f"success_{task}_{study}.png"))
+    fill_analyses(primary, runs, results)
     for task in TASKS:
-        seed0 = {r["preset"]: _cell(r) for r in primary if r["task"] == task and r["seed"] == 0}
-        made += _weight_figures(task, {p: seed0[p] for p in ("act", "fewt") if p in seed0}, study, runs, fig_dir)
+        made += _analysis_figures(task, primary, results, study, fig_dir)
     return made
 
 
-def _weight_figures(task: str, cells: dict[str, Cell], study: str, runs: Path, fig_dir: Path) -> list[Path]:
-    """Grad-CAM and LayerCAM of ACT vs FEWT (Fig. 3) and TS-DWT's attention (Fig. 7) on the first frame
-    of a validation episode (of the first episode when none is held out), for the cells whose trained
-    weights are still in ``runs``."""
-    from fewt_policy.analysis.gradcam import gradcam_panel
-    from fewt_policy.analysis.plots import plot_tsdwt_attention, tsdwt_attention
+def analysis_file(results: Path, cell: Cell) -> Path:
+    """Where a cell's Fig. 3 / Fig. 7 inputs are kept: beside its result JSON."""
+    return results / f"{cell.name}{ANALYSIS}"
+
+
+def save_analysis(run_dir: Path, out: Path) -> Path:
+    """Fig. 3's and Fig. 7's inputs from a trained cell, kept beside its result so they outlive its weights.
+
+    The frame is the first of the first validation episode (of the first episode when none is held
+    out); the split depends only on the training seed, so every preset of a task, resolution and seed
+    sees the same frame. Written atomically as an ``.npz`` of ``episode`` (its file name), ``frame``
+    ``(H, W, 3)`` uint8, ``gradcam`` and ``layercam`` ``(H, W)`` of the first action over backbone
+    layer4, and, where the policy has TS-DWT, ``tsdwt_weights``, ``tsdwt_before``, ``tsdwt_after``
+    ``(L, C)`` (``tsdwt_attention``); maps and tokens in float16, 30-41 kB compressed
+    (the two Insertion cells of 2026-12-16).
+    """
+    import numpy as np
+
+    from fewt_policy.analysis.gradcam import gradcam_maps
+    from fewt_policy.analysis.plots import tsdwt_attention
     from fewt_policy.dataset import EpisodeDataset, list_episodes, split_episodes
     from fewt_policy.train import load_policy
+    from sim_tasks.atomic import atomic_write
 
-    run_dirs = {p: runs / study / c.name for p, c in cells.items()}
-    run_dirs = {p: d for p, d in run_dirs.items() if (d / "last.safetensors").exists()}
-    if not run_dirs:
-        return []
-    policies = {p: load_policy(d / "last.safetensors") for p, d in run_dirs.items()}
-    train_cfg = json.loads((next(iter(run_dirs.values())) / "config.json").read_text())["train"]
+    policy = load_policy(run_dir / "last.safetensors")
+    train_cfg = json.loads((run_dir / "config.json").read_text())["train"]
     train_eps, val_eps = split_episodes(list_episodes(train_cfg["data"]), train_cfg["val_fraction"], train_cfg["seed"])
-    episode = (val_eps or train_eps)[0]  # the recipe trains on every episode; the title names the one shown
-    sample = EpisodeDataset([episode], next(iter(policies.values())).config)[(0, 0)]
+    episode = (val_eps or train_eps)[0]
+    sample = EpisodeDataset([episode], policy.config)[(0, 0)]
     obs = {"qpos": sample["qpos"][None], "images": sample["images"][None]}
+    frame = (obs["images"][0, 0].permute(1, 2, 0) * 255).round().byte().numpy()
+    arrays = {"episode": np.array(Path(episode).name), "frame": frame}
+    for method in CAM_METHODS:
+        arrays[method] = gradcam_maps(policy, obs, method=method).astype(np.float16)
+    if policy.model.ts_dwt:
+        arrays.update({f"tsdwt_{k}": v.astype(np.float16) for k, v in tsdwt_attention(policy, obs).items()})
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:  # a file object: np.savez would append ".npz" to a path
+            np.savez_compressed(f, **arrays)
+
+    return atomic_write(out, write)
+
+
+def fill_analyses(rows: list[dict], runs: Path, results: Path) -> list[Path]:
+    """:func:`save_analysis` for every finished cell that has none yet and whose weights are in ``runs``."""
     made = []
-    if len(policies) == 2:
-        for method in ("gradcam", "layercam"):
-            made.append(gradcam_panel([(p.upper(), policies[p]) for p in ("act", "fewt")], obs,
-                                      fig_dir / f"{method}_{task}_{study}.png", method=method,
-                                      title=f"{method} of the first action, {task}, {Path(episode).name} frame 0"))
-    if "fewt" in policies:
-        made.append(plot_tsdwt_attention(tsdwt_attention(policies["fewt"], obs), fig_dir / f"tsdwt_{task}_{study}.png"))
+    for r in rows:
+        cell = _cell(r)
+        run_dir = runs / r["study"] / cell.name
+        if not analysis_file(results, cell).exists() and (run_dir / "last.safetensors").exists():
+            made.append(save_analysis(run_dir, analysis_file(results, cell)))
     return made
+
+
+def _analysis_figures(task: str, rows: list[dict], results: Path, study: str, fig_dir: Path) -> list[Path]:
+    """Fig. 3 (Grad-CAM and LayerCAM on one frame) and Fig. 7 (TS-DWT's attention) from the kept
+    analyses of ``task``'s primary cells.
+
+    Fig. 3 shows every primary row kept for one training seed (they share the frame): the lowest
+    seed with both ACT and FEWT, else the lowest with FEWT and another row (a cell whose analysis
+    was never kept, such as one trained before ``save_analysis`` existed, is left out, not stood in
+    for). Fig. 7 is the lowest seed's FEWT.
+    """
+    import numpy as np
+
+    from fewt_policy.analysis.gradcam import cam_panel
+    from fewt_policy.analysis.plots import plot_tsdwt_attention
+
+    kept: dict[int, dict[str, dict]] = {}
+    mine = [r for r in rows if r["task"] == task and r["preset"] in PRIMARY]
+    for r in sorted(mine, key=lambda r: PRIMARY.index(r["preset"])):  # the panel's order
+        path = analysis_file(results, _cell(r))
+        if path.exists():
+            with np.load(path) as z:
+                kept.setdefault(r["seed"], {})[r["preset"]] = {k: z[k] for k in z.files}
+    for a in kept.values():
+        frames = [v["frame"] for v in a.values()]
+        if not all(np.array_equal(f, frames[0]) for f in frames):
+            raise ValueError(f"{task}: the kept analyses of one training seed show different frames "
+                             f"({', '.join(str(v['episode']) for v in a.values())}); expected one")
+    made = []
+    shown = ([s for s, a in sorted(kept.items()) if {"act", "fewt"} <= set(a)]
+             or [s for s, a in sorted(kept.items()) if "fewt" in a and len(a) > 1])
+    if shown:
+        seed, a = shown[0], kept[shown[0]]
+        first = next(iter(a.values()))
+        for method in CAM_METHODS:
+            heats = [(p.upper(), v[method].astype(np.float32)) for p, v in a.items()]
+            made.append(cam_panel(first["frame"], heats, fig_dir / f"{method}_{task}_{study}.png", method=method,
+                                  title=f"{method} of the first action, {task}, {first['episode']} frame 0, "
+                                        f"training seed {seed}"))
+    fewt = [a["fewt"] for _, a in sorted(kept.items()) if "tsdwt_weights" in a.get("fewt", {})]
+    if fewt:
+        att = {k: fewt[0][f"tsdwt_{k}"].astype(np.float32) for k in ("weights", "before", "after")}
+        made.append(plot_tsdwt_attention(att, fig_dir / f"tsdwt_{task}_{study}.png"))
+    return made
+
+
+def _checkpoint_step(run_dir: Path) -> int | None:
+    """The step of a cell's resumable checkpoint, or None when it has none (read from the header only)."""
+    from fewt_policy.checkpoint import CheckpointError, peek_checkpoint
+
+    try:
+        return int(peek_checkpoint(run_dir / "last.safetensors")["step"])
+    except (CheckpointError, KeyError):
+        return None
+
+
+def plan(cells: list[Cell], todo: list[Cell], rows: list[dict], runs: Path, steps: int) -> str:
+    """Every cell, what is done or how far its training got, and the time left, estimated from the finished
+    cells of the same resolution on a CPU like this one (its ``cpu_capability``; any CPU when none).
+
+    A cell at a resolution with no finished cell is priced from the recipe's resolution times
+    ``STEP_COST`` (training) and the pixel ratio (rollouts). Recording data is not counted (3.5-5
+    minutes per task and resolution)."""
+    import statistics
+
+    import torch
+
+    cap = torch.backends.cpu.get_cpu_capability()
+    timed = [r for r in rows if r.get("train_seconds") and r.get("eval_seconds")
+             and r["trained_by"] == "benchmarks/table3.py"]
+    here = [r for r in timed if r.get("cpu_capability") == cap] or timed
+    base = recipe_size()
+
+    def pace(size: tuple[int, int]) -> tuple[float, float] | None:
+        """(training seconds per step, rollout seconds per cell) at ``size``."""
+        same = [r for r in here if tuple(r["image_size"]) == size]
+        if same:
+            return (statistics.median(r["train_seconds"] / r["step"] for r in same),
+                    statistics.median(r["eval_seconds"] for r in same))
+        ref = pace(base) if size != base else None
+        if ref is None:
+            return None
+        pixels = size[0] * size[1] / (base[0] * base[1])
+        return ref[0] * STEP_COST.get(size, pixels), ref[1] * pixels
+
+    lines, left, unpriced = [], 0.0, 0
+    for c in cells:
+        if c not in todo:
+            lines.append(f"done  {c.tier:10s} {c.name}")
+            continue
+        at = _checkpoint_step(runs / c.name) or 0
+        p = pace(c.image_size)
+        if p is None:
+            unpriced += 1
+            cost = ""
+        else:
+            seconds = max(steps - at, 0) * p[0] + p[1]
+            left += seconds
+            cost = f", about {seconds / 60:.0f} min left"
+        where = f" (trained to step {at} of {steps})" if at else ""
+        lines.append(f"todo  {c.tier:10s} {c.name}{where}{cost}")
+    same_cpu = any(r.get("cpu_capability") == cap for r in here)
+    basis = f"{len(here)} finished cell(s) this runner trained on " + (
+        f"CPUs of capability {cap}, like this one" if same_cpu else f"other CPUs (this one: {cap})")
+    lines.append(f"time left, one cell at a time: about {left / 3600:.1f} h, from {basis}" if here else
+                 "time left: no finished cell of this runner to estimate it from")
+    if unpriced and here:
+        lines.append(f"({unpriced} cell(s) at a resolution with nothing to estimate from are not counted)")
+    return "\n".join(lines)
 
 
 def run_shards(todo: list[Cell], args, argv: list[str], log_dir: Path) -> None:
@@ -465,8 +617,9 @@ def main(argv: list[str] | None = None) -> None:
     todo = [c for c in cells if not (results / f"{c.name}.json").exists()]
     logger.info("study %s: %d cells, %d done, %d to run", study, len(cells), len(cells) - len(todo), len(todo))
     if args.plan:
-        for c in cells:
-            print(f"{'done' if c not in todo else 'todo'}  {c.tier:10s} {c.name}")
+        from fewt_policy import SCALES
+
+        print(plan(cells, todo, load_results(results), Path(args.runs) / study, args.steps or SCALES["cpu"].steps))
         return
     if not args.report_only and args.shard is None:
         todo = [c for c in todo if not import_if_gone(c, args, study, results / f"{c.name}.json")]

@@ -4,7 +4,7 @@ Needs the ``analysis`` extra (fvcore, grad-cam, matplotlib).
 """
 
 from .flops_table import PolicyCost, format_cost_table, policy_costs
-from .gradcam import PolicyCAM, gradcam_maps, gradcam_panel
+from .gradcam import PolicyCAM, cam_panel, gradcam_maps, gradcam_panel
 from .plots import (
     alpha_history,
     plot_alpha,
@@ -18,6 +18,7 @@ __all__ = [
     "PolicyCAM",
     "PolicyCost",
     "alpha_history",
+    "cam_panel",
     "format_cost_table",
     "gradcam_maps",
     "gradcam_panel",

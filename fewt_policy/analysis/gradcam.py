@@ -17,7 +17,7 @@ from torch import nn
 from ..constants import IMAGES
 from ..modeling_fewt import FEWTPolicy, InferenceGraph
 
-__all__ = ["PolicyCAM", "gradcam_maps", "gradcam_panel", "default_target_layer"]
+__all__ = ["PolicyCAM", "cam_panel", "gradcam_maps", "gradcam_panel", "default_target_layer"]
 
 
 class PolicyCAM(nn.Module):
@@ -90,15 +90,30 @@ def gradcam_panel(policies: Sequence[tuple[str, FEWTPolicy]], obs: dict[str, tor
                   camera: int = 0, target: str | int = "first_action", title: str | None = None,
                   method: str = "gradcam") -> Path:
     """Side-by-side panel (paper Fig. 3): the frame, then each policy's heat map over it. Writes a PNG."""
+    frame = obs[IMAGES][0, camera].permute(1, 2, 0).cpu().numpy()
+    heats = [(name, gradcam_maps(policy, obs, camera, target, method=method)) for name, policy in policies]
+    return cam_panel(frame, heats, out, target, title, method)
+
+
+def cam_panel(frame: np.ndarray, heats: Sequence[tuple[str, np.ndarray]], out: str | os.PathLike,
+              target: str | int = "first_action", title: str | None = None, method: str = "gradcam") -> Path:
+    """The panel of :func:`gradcam_panel` from maps already computed (:func:`gradcam_maps`).
+
+    Args:
+        frame: the camera frame ``(H, W, 3)``, floats in [0, 1] or uint8.
+        heats: ``(name, map)`` pairs, each map ``(H, W)`` in [0, 1].
+    """
     from .plots import _save, subplots
 
-    frame = obs[IMAGES][0, camera].permute(1, 2, 0).cpu().numpy()
-    fig, axes = subplots(1, len(policies) + 1, figsize=(4.2 * (len(policies) + 1), 3.6), squeeze=False)
+    _cam_class(method)  # an unknown method fails before anything is drawn
+    for name, heat in heats:
+        if heat.shape != frame.shape[:2]:
+            raise ValueError(f"{name}'s map is {heat.shape}; expected the frame's {frame.shape[:2]}")
+    fig, axes = subplots(1, len(heats) + 1, figsize=(4.2 * (len(heats) + 1), 3.6), squeeze=False)
     axes = axes[0]
     axes[0].imshow(frame)
     axes[0].set_title("camera frame")
-    for ax, (name, policy) in zip(axes[1:], policies):
-        heat = gradcam_maps(policy, obs, camera, target, method=method)
+    for ax, (name, heat) in zip(axes[1:], heats):
         ax.imshow(frame)
         im = ax.imshow(heat, cmap="jet", alpha=0.45, vmin=0, vmax=1)
         ax.set_title(f"{name}: {_METHODS[method][1]}" + (" (no positive evidence)" if heat.max() <= 0 else ""))

@@ -3,6 +3,7 @@ that skips."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -13,11 +14,23 @@ ROOT = Path(__file__).resolve().parents[2]
 pytestmark = [pytest.mark.slow, pytest.mark.mujoco]
 
 
+def _table3():
+    """benchmarks/table3.py as a module."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import table3
+
+    return table3
+
+
+def _args(tmp: Path, *extra: str) -> list[str]:
+    return ["--tasks", "transfer_cube", "--presets", "act", "fewt", "--tiers", "primary", "--seeds", "0", "--steps",
+            "3", "--demos", "2", "--episodes", "1", "--workers", "1", "--data-root", str(tmp / "data"), "--runs",
+            str(tmp / "runs"), "--results", str(tmp / "results"), "--figures", str(tmp / "figures"), "--no-progress",
+            *extra]
+
+
 def _run(tmp: Path, *extra: str) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, str(ROOT / "benchmarks" / "table3.py"), "--tasks", "transfer_cube", "--presets", "act",
-           "fewt", "--tiers", "primary", "--seeds", "0", "--steps", "3", "--demos", "2", "--episodes", "1",
-           "--workers", "1", "--data-root", str(tmp / "data"), "--runs", str(tmp / "runs"), "--results",
-           str(tmp / "results"), "--figures", str(tmp / "figures"), "--no-progress", *extra]
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "table3.py"), *_args(tmp, *extra)]
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-4000:]
@@ -51,6 +64,7 @@ def test_tiny_grid_writes_results_and_resumes(tmp_path):
     assert "`act`" in report and "`fewt`" in report and "/ 86" in report  # beside the paper's ACT 86%
     figs = {p.name.split("_")[0] for p in (tmp_path / "figures").iterdir()}
     assert {"alpha", "success", "gradcam", "layercam", "tsdwt"} <= figs
+    _check_analyses(study, tmp_path / "data")
 
     mtimes = [f.stat().st_mtime_ns for f in files]
     again = _run(tmp_path)
@@ -59,14 +73,44 @@ def test_tiny_grid_writes_results_and_resumes(tmp_path):
     plan = _run(tmp_path, "--plan").stdout
     assert plan.count("done") == 2 and "todo" not in plan
 
+    # the weights gone (another machine): Fig. 3 and Fig. 7 are redrawn from the kept analyses alone
+    shutil.rmtree(tmp_path / "runs")
+    shutil.rmtree(tmp_path / "figures")
+    table3 = _table3()
+
+    table3.main(_args(tmp_path, "--report-only"))  # in this process: no second start-up of torch and MuJoCo
+    figs = {p.name.split("_")[0] for p in (tmp_path / "figures").iterdir()}
+    assert {"gradcam", "layercam", "tsdwt"} <= figs
+
+
+def _check_analyses(study: Path, data: Path) -> None:
+    """Each cell kept its Fig. 3 / Fig. 7 inputs: the recorded first frame of one episode, the same for ACT
+    and FEWT (one training seed), maps of its size in [0, 1], and TS-DWT's tokens for FEWT only."""
+    import h5py
+    import numpy as np
+
+    act, fewt = (np.load(study / f"transfer_cube_120x160_{p}_seed0.analysis.npz") for p in ("act", "fewt"))
+    assert str(act["episode"]) == str(fewt["episode"])
+    (episode,) = data.glob(f"*/{act['episode']}")
+    with h5py.File(episode, "r") as f:
+        camera = f.attrs["cameras"].split(",")[0]
+        recorded = f[f"observations/images/{camera}"][0]
+    for z in (act, fewt):
+        assert np.array_equal(z["frame"], recorded)
+        for method in ("gradcam", "layercam"):
+            assert z[method].shape == recorded.shape[:2]
+            assert z[method].min() >= 0 and z[method].max() <= 1
+    assert "tsdwt_weights" not in act.files
+    weights, before, after = (fewt[f"tsdwt_{k}"] for k in ("weights", "before", "after"))
+    assert weights.shape == before.shape == after.shape and weights.ndim == 2
+
 
 def test_a_finished_recipe_run_is_copied_not_trained_again(tmp_path):
     # benchmarks/cpu_recipe.py trains the same recipe, seed and TransferCube demonstrations as a
     # primary cell at the recipe's resolution: the cell takes its final weights (not the kept ones).
     import argparse
 
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    import table3
+    table3 = _table3()
 
     from fewt_policy import SCALES, make_policy
     from fewt_policy.checkpoint import save_checkpoint
@@ -99,8 +143,7 @@ def test_a_recipe_run_whose_weights_are_gone_is_imported_from_its_committed_resu
     # the cell takes that run's counts (same recipe digest, seed, data, rollout seeds and inference).
     import argparse
 
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    import table3
+    table3 = _table3()
 
     from fewt_policy import SCALES
     from fewt_policy.checkpoint import save_checkpoint
@@ -142,3 +185,77 @@ def test_a_recipe_run_whose_weights_are_gone_is_imported_from_its_committed_resu
     save_checkpoint(tmp_path / "recipe_runs" / "act_seed0" / "last.safetensors", make_policy("act", "cpu"), step=steps)
     assert not table3.import_if_gone(cell, args, study, tmp_path / "o4.json")
     assert not list(tmp_path.glob("o*.json"))
+
+
+def test_the_plan_prices_what_is_left_from_finished_cells_on_this_kind_of_cpu(tmp_path):
+    # --plan: each unfinished cell's time left = its steps left x the finished cells' seconds per step
+    # (same resolution, same CPU capability) + their rollout time; an unseen resolution is priced from the
+    # recipe's one (training x STEP_COST, rollouts x the pixel ratio); a partly trained cell from its checkpoint.
+    import torch
+
+    table3 = _table3()
+
+    from fewt_policy import make_policy
+    from fewt_policy.checkpoint import save_checkpoint
+
+    cap = torch.backends.cpu.get_cpu_capability()
+    cells = table3.grid(tasks=("transfer_cube",), presets=("act", "fewt"), tiers=("primary", "resolution"), seeds=(0,))
+    assert [c.name for c in cells] == ["transfer_cube_120x160_act_seed0", "transfer_cube_120x160_fewt_seed0",
+                                       "transfer_cube_240x320_act_seed0", "transfer_cube_240x320_fewt_seed0"]
+
+    def row(cell, seconds, capability):
+        return {**table3.asdict(cell), "step": 12_000, "train_seconds": seconds, "eval_seconds": 120.0,
+                "cpu_capability": capability, "trained_by": "benchmarks/table3.py"}
+
+    rows = [row(cells[0], 2400.0, cap),  # 0.2 s/step here
+            row(cells[2], 99_999.0, "another CPU")]  # finished, but not on this kind of CPU: not a basis
+    save_checkpoint(tmp_path / cells[1].name / "last.safetensors", make_policy("act", "cpu"), step=6000)
+    text = table3.plan(cells, cells[1:], rows, tmp_path, 12_000)
+    lines = text.splitlines()
+    assert lines[0] == "done  primary    transfer_cube_120x160_act_seed0"
+    assert lines[1].endswith("fewt_seed0 (trained to step 6000 of 12000), about 22 min left")  # 6000 x 0.2 + 120 s
+    pixels = 4  # 240x320 against 120x160: 12000 x 0.2 x 1.85 + 120 x 4 = 4920 s
+    assert table3.STEP_COST[(240, 320)] == 1.85 and pixels * 120 + 12_000 * 0.2 * 1.85 == 4920
+    assert lines[2].endswith("240x320_act_seed0, about 82 min left") and lines[3].endswith("about 82 min left")
+    assert lines[4].startswith("time left, one cell at a time: about 3.1 h, from 1 finished cell")  # 11160 s
+    assert cap in lines[4]
+
+    nothing = table3.plan(cells, cells, [], tmp_path, 12_000).splitlines()
+    assert nothing[-1] == "time left: no finished cell of this runner to estimate it from"
+    assert "min left" not in "\n".join(nothing)
+
+
+def test_fig3_shows_the_rows_kept_for_one_seed_and_refuses_mismatched_frames(tmp_path):
+    # Fig. 3 from kept analyses alone: the lowest seed with ACT and FEWT; without ACT (its analysis lost), the
+    # lowest seed with FEWT and another row; analyses of one seed on different frames are an error.
+    import numpy as np
+    from matplotlib.image import imread
+
+    table3 = _table3()
+
+    rng = np.random.default_rng(0)
+    frame = rng.integers(0, 256, (12, 16, 3), dtype=np.uint8)
+
+    def keep(preset, seed, frame=frame):
+        cell = table3.Cell("insertion", (12, 16), preset, seed, "primary")
+        arrays = {"episode": np.array("episode_3.hdf5"), "frame": frame,
+                  **{m: rng.random((12, 16)).astype(np.float16) for m in table3.CAM_METHODS}}
+        if preset == "fewt":
+            arrays.update({f"tsdwt_{k}": rng.random((22, 8)).astype(np.float16)
+                           for k in ("weights", "before", "after")})
+        np.savez_compressed(table3.analysis_file(tmp_path, cell), **arrays)
+        return table3.asdict(cell)
+
+    rows = [keep("fewt", 0), keep("fe_ema_act", 0), keep("fewt", 1)]  # seed 0's act was never kept
+    made = table3._analysis_figures("insertion", rows, tmp_path, "s", tmp_path / "figs")
+    assert sorted(p.name for p in made) == ["gradcam_insertion_s.png", "layercam_insertion_s.png",
+                                            "tsdwt_insertion_s.png"]
+    one_pair = imread(made[0]).shape[1]
+    rows += [keep("act", 1), keep("fe_ema_act", 1)]  # seed 1 has ACT and FEWT: it is the one shown, three rows
+    made = table3._analysis_figures("insertion", rows, tmp_path, "s", tmp_path / "figs")
+    assert imread(made[0]).shape[1] > one_pair  # frame + 3 maps is wider than frame + 2
+    assert table3._analysis_figures("transfer_cube", rows, tmp_path, "s", tmp_path / "figs") == []
+
+    rows.append(keep("act", 0, frame=255 - frame))
+    with pytest.raises(ValueError, match="different frames"):
+        table3._analysis_figures("insertion", rows, tmp_path, "s", tmp_path / "figs")
