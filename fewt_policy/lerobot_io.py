@@ -28,6 +28,7 @@ here, and episodes read back from a LeRobotDataset are marked ``sim=True``.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import shutil
@@ -124,6 +125,32 @@ def _episode_images(ep: dict[str, Any], info) -> dict[str, np.ndarray]:
     return {cam: np.stack([_decode_jpeg(buf) for buf in frames]) for cam, frames in ep["images"].items()}
 
 
+@contextlib.contextmanager
+def _keep_thread_scheduling():
+    """Give the calling thread back its scheduling policy after a video encoder has run on it.
+
+    SVT-AV1, LeRobot's default codec (``libsvtav1`` through PyAV), switches the thread that starts
+    an encoder to ``SCHED_FIFO`` at the highest priority wherever it is allowed to (as root) and
+    never switches it back. Every thread and process started from that thread afterwards inherits
+    the real-time policy: torch's and llvmpipe's threads then spin against each other with nothing
+    able to preempt them, and on a small machine a training or rendering that follows a conversion
+    in the same process crawls (seen here: after a conversion in the test process, the runner's
+    3-step grid test ran for more than ten minutes and starved every normal process on the machine).
+    """
+    if not hasattr(os, "sched_getscheduler"):  # not Linux: no such policy to leak
+        yield
+        return
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        yield
+    finally:
+        now = (os.sched_getscheduler(0), os.sched_getparam(0))
+        if now != (policy, param):
+            logger.debug("the video encoder left this thread at scheduling policy %s %s; restoring %s %s",
+                         *now, policy, param)
+            os.sched_setscheduler(0, policy, param)
+
+
 def convert_to_lerobot(cfg: ConvertConfig) -> Path:
     """Write every episode of ``cfg.data`` into a new LeRobotDataset at ``cfg.out``; returns its root.
 
@@ -168,8 +195,10 @@ def convert_to_lerobot(cfg: ConvertConfig) -> Path:
                 for cam in info.cameras:
                     frame[IMAGE_PREFIX + cam] = images[cam][t]
                 dataset.add_frame(frame)
-            dataset.save_episode()
-        dataset.finalize()
+            with _keep_thread_scheduling():  # the episode's videos are encoded here
+                dataset.save_episode()
+        with _keep_thread_scheduling():
+            dataset.finalize()
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise

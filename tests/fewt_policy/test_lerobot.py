@@ -75,6 +75,20 @@ def test_round_trip_keeps_state_and_actions_and_images_within_the_codec(episodes
     assert (back / "episode_0.hdf5").stat().st_mtime_ns == mtime
 
 
+def test_video_encoding_leaves_the_thread_scheduling_as_it_was(episodes, tmp_path):
+    # SVT-AV1 switches the thread that starts an encoder to SCHED_FIFO 99 where it may (as root);
+    # everything started from that thread afterwards inherits it and crawls on a small machine.
+    from fewt_policy.lerobot_io import ConvertConfig, _keep_thread_scheduling, convert_to_lerobot
+
+    before = (os.sched_getscheduler(0), os.sched_getparam(0))
+    convert_to_lerobot(ConvertConfig(data=str(episodes), out=str(tmp_path / "tc"), repo_id="local/tc"))
+    assert (os.sched_getscheduler(0), os.sched_getparam(0)) == before
+    with _keep_thread_scheduling():  # any change inside is undone, as any user may make this one
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+        assert os.sched_getscheduler(0) == os.SCHED_BATCH
+    assert (os.sched_getscheduler(0), os.sched_getparam(0)) == before
+
+
 def test_convert_refuses_an_existing_folder_and_leaves_no_partial_dataset(episodes, lerobot_root, tmp_path):
     env = dict(os.environ, MUJOCO_GL="egl")
     res = subprocess.run([str(BIN / "fewt"), "convert", "--data", str(episodes), "--out", str(lerobot_root)],
