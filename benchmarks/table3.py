@@ -85,6 +85,7 @@ STEP_COST = {RESOLUTION_CHECK: 1.85}
 EVAL_SEED = 10_000
 ANALYSIS = ".analysis.npz"  # a cell's Fig. 3 / Fig. 7 inputs (save_analysis), beside its result JSON
 CAM_METHODS = ("gradcam", "layercam")
+SHARD_PARENT = "TABLE3_RUNNER_PID"  # set for each --jobs shard: the runner it dies with (_die_with_parent)
 # At 120x160 (top camera, docs/figures/table3/first_frames_120x160.png) the cube is 4x4 px, the
 # peg 12x1-2 px and the socket 12x4 px: both are as visible as the cube, so Insertion uses the
 # recipe's resolution too. Its last stage needs the peg within the socket's 8 mm clearance, under
@@ -542,6 +543,19 @@ def plan(cells: list[Cell], todo: list[Cell], rows: list[dict], runs: Path, step
     return "\n".join(lines)
 
 
+def _die_with_parent(parent: int) -> None:
+    """In a shard: get SIGTERM when the runner ``parent`` dies, even by SIGKILL (Linux only; elsewhere
+    only the runner's own clean-up stops its shards)."""
+    import ctypes
+    import signal
+
+    if not sys.platform.startswith("linux"):
+        return
+    ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # 1: PR_SET_PDEATHSIG
+    if os.getppid() != parent:  # it died before the request was made
+        raise SystemExit(f"table3 shard: the runner (pid {parent}) is gone; stopping")
+
+
 def run_shards(todo: list[Cell], args, argv: list[str], log_dir: Path) -> None:
     """Run ``todo`` in ``args.jobs`` processes of one torch thread each (cells dealt out in turn).
 
@@ -549,24 +563,48 @@ def run_shards(todo: list[Cell], args, argv: list[str], log_dir: Path) -> None:
     CPU, 2026-12-15: two one-thread 12k-step trainings side by side ran at 3.0-3.7 steps/s each
     (12k steps in 3880 and 3936 s: 6.1 together on average), where one ``fewt`` training with both
     threads ran at 4.0-4.25 (docs/results.md).
-    Each shard logs to ``log_dir/shard<i>.log``.
+    Each shard logs to ``log_dir/shard<i>.log``. The shards end with this process: when it is stopped
+    (Ctrl-C, SIGTERM) it terminates them, and each one is also asked to get SIGTERM when its parent
+    dies (Linux's ``PR_SET_PDEATHSIG``, for a SIGKILL), so no orphan goes on training a cell that a
+    rerun then trains a second time into the same folder. Checkpoints are written atomically, so a
+    shard stopped at any moment resumes.
     """
+    import signal
     import subprocess
+    import threading
 
     for key in dict.fromkeys((c.task, c.image_size) for c in todo):
         ensure_data(next(c for c in todo if (c.task, c.image_size) == key), Path(args.data_root), args.demos,
                     args.workers)
     log_dir.mkdir(parents=True, exist_ok=True)
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", SHARD_PARENT: str(os.getpid())}
     procs = []
-    for i in range(min(args.jobs, len(todo))):
-        log = log_dir / f"shard{i}.log"
-        cmd = [sys.executable, str(Path(__file__).resolve()), *argv, "--jobs", "1", "--workers", "1", "--no-progress",
-               "--shard", f"{i}/{min(args.jobs, len(todo))}"]
-        with open(log, "w") as f:
-            procs.append((subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=f, stderr=subprocess.STDOUT), log))
-        logger.info("shard %d: %s", i, log)
-    failed = [str(log) for proc, log in procs if proc.wait() != 0]
+
+    def stop(signum, frame):
+        raise SystemExit(f"table3: stopped by signal {signum}; the shards are stopped too, rerun to resume")
+
+    previous = signal.signal(signal.SIGTERM, stop) if threading.current_thread() is threading.main_thread() else None
+    try:
+        for i in range(min(args.jobs, len(todo))):
+            log = log_dir / f"shard{i}.log"
+            cmd = [sys.executable, str(Path(__file__).resolve()), *argv, "--jobs", "1", "--workers", "1",
+                   "--no-progress", "--shard", f"{i}/{min(args.jobs, len(todo))}"]
+            with open(log, "w") as f:
+                procs.append((subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=f, stderr=subprocess.STDOUT), log))
+            logger.info("shard %d: %s", i, log)
+        failed = [str(log) for proc, log in procs if proc.wait() != 0]
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+        for proc, _ in procs:
+            if proc.poll() is None:
+                proc.terminate()
+        for proc, _ in procs:
+            try:
+                proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
     if failed:
         raise SystemExit(f"table3: {len(failed)} shard(s) failed; see {', '.join(failed)}")
 
@@ -624,6 +662,8 @@ def main(argv: list[str] | None = None) -> None:
     if not args.report_only and args.shard is None:
         todo = [c for c in todo if not import_if_gone(c, args, study, results / f"{c.name}.json")]
     if args.shard is not None:
+        if SHARD_PARENT in os.environ:
+            _die_with_parent(int(os.environ[SHARD_PARENT]))
         index, count = map(int, args.shard.split("/"))
         todo = todo[index::count]
     if not args.report_only and args.jobs > 1 and len(todo) > 1:

@@ -4,8 +4,10 @@ that skips."""
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -103,6 +105,51 @@ def _check_analyses(study: Path, data: Path) -> None:
     assert "tsdwt_weights" not in act.files
     weights, before, after = (fewt[f"tsdwt_{k}"] for k in ("weights", "before", "after"))
     assert weights.shape == before.shape == after.shape and weights.ndim == 2
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state not in ("Z", "X")  # a zombie has stopped; only its exit status is left to collect
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc; the SIGKILL case needs Linux")
+def test_stopping_the_runner_stops_its_shards(tmp_path):
+    # An orphaned shard would go on training a cell that a rerun trains a second time into the same folder.
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "table3.py"), *_args(tmp_path, "--jobs", "2", "--steps", "5000")]
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    for sig in (signal.SIGTERM, signal.SIGKILL):  # kill <pid>; and a kill that leaves no time to clean up
+        shutil.rmtree(tmp_path / "runs", ignore_errors=True)  # so config.json below marks this round's training
+        log = tmp_path / f"runner_{sig.name}.log"
+        with open(log, "w") as f:
+            runner = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=f, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + 300
+        shards: list[int] = []
+        while len(list((tmp_path / "runs").glob("*/transfer_cube_*/config.json"))) < 2 or len(shards) < 2:
+            assert runner.poll() is None and time.monotonic() < deadline, log.read_text()
+            time.sleep(0.5)
+            shards = _shard_pids(tmp_path)
+        os.kill(runner.pid, sig)  # both shards are training now
+        runner.wait(timeout=120)
+        deadline = time.monotonic() + 90
+        while any(_alive(p) for p in shards) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert not [p for p in shards if _alive(p)], f"shards left running after {sig.name} to the runner"
+
+
+def _shard_pids(tmp: Path) -> list[int]:
+    """The live ``--shard`` processes of a runner that works in ``tmp``, found by their command lines."""
+    pids = []
+    for p in Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            argv = p.read_bytes()
+        except OSError:  # a process that ended, or one of another user
+            continue
+        if b"--shard" in argv and str(tmp).encode() in argv and _alive(int(p.parent.name)):
+            pids.append(int(p.parent.name))
+    return pids
 
 
 def test_a_finished_recipe_run_is_copied_not_trained_again(tmp_path):
