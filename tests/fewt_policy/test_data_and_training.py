@@ -268,10 +268,6 @@ def test_bad_checkpoints_raise(tiny_data, tmp_path):
             read(tmp_path / "nothing.safetensors")
         with pytest.raises(CheckpointError, match="format '99'"):
             read(_rewrite(last, tmp_path / "future.safetensors", format="99"))
-    with pytest.raises(CheckpointError, match="does not exist"):
-        load_policy(tmp_path / "nothing.safetensors")
-    with pytest.raises(CheckpointError, match="format '99'"):
-        load_policy(_rewrite(last, tmp_path / "future.safetensors", format="99"))
     config = load_checkpoint(last)["config"]
     with pytest.raises(CheckpointError, match="weights do not match"):
         load_policy(_rewrite(last, tmp_path / "mismatch.safetensors", config={**config, "hidden_dim": 48}))
