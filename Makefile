@@ -5,6 +5,8 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
+# pytest-xdist workers for `make test`: one per core of the 2-core CI machine (tests/conftest.py gives each one thread)
+TEST_WORKERS ?= 2
 
 .PHONY: demo test lint bench clean
 
@@ -25,7 +27,7 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mkdocs build --strict --quiet
-	$(BIN)/python -m pytest -q --durations=25  # the slowest tests, so a CI log says where its time goes
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist load --maxschedchunk 1 --durations=25  # the slowest tests, so a CI log says where its time goes
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -1,7 +1,7 @@
 """The quickstart on a micro budget: every artifact of the report exists and is well formed; reruns resume."""
 
 import json
-import time
+import logging
 
 import numpy as np
 import pytest
@@ -10,7 +10,7 @@ pytest.importorskip("mujoco")
 pytestmark = [pytest.mark.slow, pytest.mark.mujoco]
 
 
-def test_micro_quickstart_report_and_resume(tmp_path):
+def test_micro_quickstart_report_and_resume(tmp_path, caplog):
     from PIL import Image
 
     from fewt_policy.quickstart import QuickstartConfig, plan, quickstart
@@ -42,9 +42,15 @@ def test_micro_quickstart_report_and_resume(tmp_path):
     assert (", bf16)" in md) is native_bf16("cpu") and ("fp32 (this machine" in md) is not native_bf16("cpu")
     assert "**Goal**" in md and "not met" in md  # a micro run never reaches 60% of 20 rollouts
 
-    t0 = time.perf_counter()
-    quickstart(cfg)  # everything is done: every stage is skipped
-    assert time.perf_counter() - t0 < 10
+    # everything is done: a rerun skips every stage and rewrites no file
+    written = {f: f.stat().st_mtime_ns for f in out.rglob("*") if f.is_file()}
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="fewt_policy.quickstart"):
+        quickstart(cfg)
+    stage_lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("[")]
+    assert len(stage_lines) == 2 + 2 * len(cfg.presets), stage_lines
+    assert all(line.endswith("done before, skipped") for line in stage_lines), stage_lines
+    assert {f: f.stat().st_mtime_ns for f in out.rglob("*") if f.is_file()} == written
     (out / "stages" / "eval_fewt.json").unlink()
     (out / "stages" / "report.json").unlink()
     again = quickstart(cfg)
