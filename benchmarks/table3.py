@@ -292,6 +292,7 @@ def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
         # the recipe's bf16 autocast holds only where the CPU has it natively (fewt_policy.train.native_bf16)
         "bf16": ckpt["train_config"].get("bf16"), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "torch_threads": train_threads,  # 1: trained beside another cell (--jobs 2)
+        "jobs": int(args.shard.split("/")[1]) if args.shard else 1,  # cells trained at once (cell_jobs)
         "alpha": _alpha(run_dir), "policy_config": ckpt["config"], "commit": git_commit(),
         "trained_by": "benchmarks/cpu_recipe.py" if reused else "benchmarks/table3.py",
     }
@@ -488,21 +489,35 @@ def _checkpoint_step(run_dir: Path) -> int | None:
         return None
 
 
-def plan(cells: list[Cell], todo: list[Cell], rows: list[dict], runs: Path, steps: int) -> str:
-    """Every cell, what is done or how far its training got, and the time left, estimated from the finished
-    cells of the same resolution on a CPU like this one (its ``cpu_capability``; any CPU when none).
+def cell_jobs(row: dict) -> int:
+    """How many cells trained at once beside ``row``'s (``--jobs``). Results written before the runner
+    recorded ``jobs`` say it by their training thread count: one thread means a ``--jobs`` shard."""
+    if "jobs" in row:
+        return int(row["jobs"])
+    return 2 if row.get("torch_threads") == 1 else 1
 
-    A cell at a resolution with no finished cell is priced from the recipe's resolution times
+
+def plan(cells: list[Cell], todo: list[Cell], rows: list[dict], runs: Path, steps: int, jobs: int = 1) -> str:
+    """Every cell, what is done or how far its training got, and the time left with ``jobs`` cells at once,
+    estimated from the finished cells of the same resolution on a CPU like this one (its
+    ``cpu_capability``; any CPU when none) that trained the same number of cells at once (``cell_jobs``;
+    any when none did, and the last line says so).
+
+    A cell's price is its own wall-clock (training and rollouts); the time left is their sum over
+    ``jobs``. A cell at a resolution with no finished cell is priced from the recipe's resolution times
     ``STEP_COST`` (training) and the pixel ratio (rollouts). Recording data is not counted (3.5-5
     minutes per task and resolution)."""
     import statistics
 
     import torch
 
+    jobs = max(1, min(jobs, len(todo)))  # the runner trains a lone cell alone
     cap = torch.backends.cpu.get_cpu_capability()
     timed = [r for r in rows if r.get("train_seconds") and r.get("eval_seconds")
              and r["trained_by"] == "benchmarks/table3.py"]
     here = [r for r in timed if r.get("cpu_capability") == cap] or timed
+    like = [r for r in here if cell_jobs(r) == jobs]
+    here = like or here
     base = recipe_size()
 
     def pace(size: tuple[int, int]) -> tuple[float, float] | None:
@@ -536,7 +551,10 @@ def plan(cells: list[Cell], todo: list[Cell], rows: list[dict], runs: Path, step
     same_cpu = any(r.get("cpu_capability") == cap for r in here)
     basis = f"{len(here)} finished cell(s) this runner trained on " + (
         f"CPUs of capability {cap}, like this one" if same_cpu else f"other CPUs (this one: {cap})")
-    lines.append(f"time left, one cell at a time: about {left / 3600:.1f} h, from {basis}" if here else
+    basis += f", {jobs} at a time" if like else " (none of them trained " + (
+        "alone" if jobs == 1 else f"{jobs} at a time") + ")"
+    at_once = "one cell at a time" if jobs == 1 else f"{jobs} cells at a time (--jobs {jobs})"
+    lines.append(f"time left, {at_once}: about {left / jobs / 3600:.1f} h, from {basis}" if here else
                  "time left: no finished cell of this runner to estimate it from")
     if unpriced and here:
         lines.append(f"({unpriced} cell(s) at a resolution with nothing to estimate from are not counted)")
@@ -657,7 +675,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.plan:
         from fewt_policy import SCALES
 
-        print(plan(cells, todo, load_results(results), Path(args.runs) / study, args.steps or SCALES["cpu"].steps))
+        print(plan(cells, todo, load_results(results), Path(args.runs) / study, args.steps or SCALES["cpu"].steps,
+                   jobs=args.jobs))
         return
     if not args.report_only and args.shard is None:
         todo = [c for c in todo if not import_if_gone(c, args, study, results / f"{c.name}.json")]

@@ -265,7 +265,20 @@ def test_the_plan_prices_what_is_left_from_finished_cells_on_this_kind_of_cpu(tm
     assert table3.STEP_COST[(240, 320)] == 1.85 and pixels * 120 + 12_000 * 0.2 * 1.85 == 4920
     assert lines[2].endswith("240x320_act_seed0, about 82 min left") and lines[3].endswith("about 82 min left")
     assert lines[4].startswith("time left, one cell at a time: about 3.1 h, from 1 finished cell")  # 11160 s
-    assert cap in lines[4]
+    assert cap in lines[4] and lines[4].endswith(", 1 at a time")
+
+    # --jobs 2 prices from the cells trained two at a time (the old results say so by one torch thread),
+    # each at its own wall-clock, and shares the sum between the two shards
+    pair = [row(cells[0], 4800.0, cap) | {"torch_threads": 1}, row(cells[0], 4800.0, cap) | {"jobs": 2}]
+    two = table3.plan(cells, cells[1:], rows + pair, tmp_path, 12_000, jobs=2).splitlines()
+    assert two[1].endswith("(trained to step 6000 of 12000), about 42 min left")  # 6000 x 0.4 + 120 s
+    assert two[-1].startswith("time left, 2 cells at a time (--jobs 2): about 3.0 h, from 2 finished cell")
+    assert two[-1].endswith(", 2 at a time")  # (2520 + 2 x (12000 x 0.4 x 1.85 + 480)) / 2 = 10620 s
+    alone = table3.plan(cells, cells[1:], rows, tmp_path, 12_000, jobs=2).splitlines()[-1]
+    assert alone.startswith("time left, 2 cells at a time (--jobs 2): about 1.6 h")  # the alone pace, shared
+    assert alone.endswith("(none of them trained 2 at a time)")
+    assert table3.plan(cells, cells[3:], rows + pair, tmp_path, 12_000, jobs=2).splitlines()[-1].startswith(
+        "time left, one cell at a time: about 1.4 h")  # one cell left trains alone, at the alone pace
 
     nothing = table3.plan(cells, cells, [], tmp_path, 12_000).splitlines()
     assert nothing[-1] == "time left: no finished cell of this runner to estimate it from"
