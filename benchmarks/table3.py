@@ -43,14 +43,17 @@ such 12k-step runs (cpu_recipe's ``act`` and ``fewt``) ran side by side at 3.0-3
 and finished in 65 minutes together (one ``fewt`` run alone with both threads: 4.0-4.25 steps/s),
 so the grid takes about 16 hours that way (24 h x 4.0-4.25 / 6.1).
 
-Those are AMX numbers. On a CPU without native bf16 (2026-12-16: an AVX2-only AMD EPYC) the
-recipe trains in fp32 at 0.33-0.35 s per step with two threads (docs/benchmarks.md), about 70
-minutes per 120x160 cell alone, so the grid costs about 1.3x as much there; each result records
-``bf16`` and ``cpu_capability``. A cell that ``benchmarks/cpu_recipe.py`` already ran (TransferCube
-``act`` and ``fewt``, seed 0) is imported from its committed result JSON when its weights are not
-on the machine (``import_recipe_result``). Two one-thread cells side by side (``--jobs 2``) ran at
-1.6-1.7 steps/s each there (2026-12-16, Insertion ``act`` and ``fewt``), 3.3 together against 2.86
-for one cell alone: only 1.15x the cells per hour on that CPU, where AMX machines gave 1.5x.
+Those are AMX numbers. On a CPU without native bf16 (2026-12-16/17: an AVX2-only AMD EPYC) the
+recipe trains in fp32; each result records ``bf16``, ``cpu_capability``, ``torch_threads`` and
+``jobs``. The recipe's step on random inputs takes 0.33-0.35 s there with two threads
+(docs/benchmarks.md), but a study cell, with its data loading, validation and checkpoints, ran
+alone at 1.95-2.05 steps/s (TransferCube ``fewt`` and ``act``, seed 1: about 100 minutes for 12k
+steps, plus 4 minutes of rollouts). Two one-thread cells side by side (``--jobs 2``) ran at
+1.4-1.7 steps/s each (Insertion seed 0; TransferCube seed 1), 2.8-3.4 together: 1.4-1.7x the cells
+per hour of one cell alone, about 125 minutes per pair. The grid costs about 1.5x the AMX estimate
+there. A cell that ``benchmarks/cpu_recipe.py`` already ran (TransferCube ``act`` and ``fewt``,
+seed 0) is imported from its committed result JSON when its weights are not on the machine
+(``import_recipe_result``).
 
 ``--plan`` lists every cell, the step its checkpoint reached, and the time left, priced from the
 finished cells of the same resolution on a CPU of the same capability (``plan``).
