@@ -116,7 +116,7 @@ def cam_panel(frame: np.ndarray, heats: Sequence[tuple[str, np.ndarray]], out: s
     for ax, (name, heat) in zip(axes[1:], heats):
         ax.imshow(frame)
         im = ax.imshow(heat, cmap="jet", alpha=0.45, vmin=0, vmax=1)
-        ax.set_title(f"{name}: {_METHODS[method][1]}" + (" (no positive evidence)" if heat.max() <= 0 else ""))
+        ax.set_title(f"{name}: {_METHODS[method][1]}" + ("\n(no positive evidence)" if heat.max() <= 0 else ""))
     for ax in axes:
         ax.set_xticks([])
         ax.set_yticks([])
