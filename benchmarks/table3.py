@@ -47,7 +47,7 @@ Those are AMX numbers. On a CPU without native bf16 (2026-12-16/17: an AVX2-only
 recipe trains in fp32; each result records ``bf16``, ``cpu_capability``, ``torch_threads`` and
 ``jobs``. The recipe's step on random inputs takes 0.33-0.35 s there with two threads
 (docs/benchmarks.md), but a study cell, with its data loading, validation and checkpoints, ran
-alone at 1.95-2.05 steps/s (TransferCube ``fewt`` and ``act``, seed 1: about 100 minutes for 12k
+alone at 1.85-2.05 steps/s on average (TransferCube ``fewt`` and ``act``, seed 1: about 100 minutes for 12k
 steps, plus 4 minutes of rollouts). Two one-thread cells side by side (``--jobs 2``) ran at
 1.4-1.7 steps/s each (Insertion seed 0; TransferCube seed 1), 2.8-3.4 together: 1.4-1.7x the cells
 per hour of one cell alone, about 125 minutes per pair. The grid costs about 1.5x the AMX estimate
