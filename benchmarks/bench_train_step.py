@@ -61,7 +61,7 @@ def _variant(preset, norm, bf16, channels_last, compile_, batch, image_size):
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        return float(loss)
+        return loss.detach().item()
 
     return step
 
