@@ -41,7 +41,8 @@ class EvalConfig:
         task: ``sim_tasks`` task name.
         episodes: Rollouts.
         seed: Seed of the first rollout; rollout ``i`` uses ``seed + i``.
-        workers: Worker processes.
+        workers: Worker processes. They share the caller's torch threads (``torch.get_num_threads()``),
+            and the caller's thread count is the same afterwards.
         video_dir: Write a video of the first ``videos`` rollouts here.
         videos: How many rollouts to film.
         video_format: ``"mp4"`` or ``"gif"``.
@@ -193,7 +194,11 @@ def _rollouts(cfg: EvalConfig, seeds: list[int], films: set[int], log: _RolloutL
     from tqdm import tqdm
 
     todo = [s for s in seeds if s in films or s not in log.done]
-    threads = max(1, (os.cpu_count() or 1) // cfg.workers)
+    # The workers share the caller's thread budget (torch's, which OMP_NUM_THREADS sets: one thread in
+    # a benchmarks/table3.py shard), not the machine's, and the caller gets its own count back: a
+    # process that evaluates and then trains again (a --jobs 2 shard) must not train oversubscribed.
+    caller_threads = torch.get_num_threads()
+    threads = max(1, caller_threads // cfg.workers)
     bar = tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc=f"eval {cfg.task}", unit="ep",
                disable=not cfg.progress)
     fresh: dict[int, dict[str, Any]] = {}
@@ -217,6 +222,7 @@ def _rollouts(cfg: EvalConfig, seeds: list[int], films: set[int], log: _RolloutL
                     bar.update(1)
     finally:
         bar.close()
+        torch.set_num_threads(caller_threads)
     return [fresh[s] if s in fresh else dict(log.done[s], frames=None) for s in seeds]
 
 

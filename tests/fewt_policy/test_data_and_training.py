@@ -367,6 +367,35 @@ def test_eval_rollouts_write_a_table_iii_result(tmp_path):
     assert lo < 0.9 < hi and 0.78 < lo < 0.79  # closed form: 0.786 .. 0.957
 
 
+def test_rollouts_use_the_callers_threads_and_give_them_back(tmp_path, monkeypatch):
+    """A ``--jobs 2`` shard of benchmarks/table3.py has one torch thread, evaluates a cell and then
+    trains the next one in the same process. Its rollouts must use that one thread, and the training
+    after them must keep it: evaluation used to take os.cpu_count() threads and leave them set, so
+    the next cells of both shards trained with two threads each on two cores, at half the speed."""
+    import fewt_policy.evaluate as ev
+    from fewt_policy import FEWTPolicy
+
+    save_checkpoint(tmp_path / "p.safetensors", FEWTPolicy(tiny_config(image_size=(48, 64))), step=0)
+    seen = []
+
+    def fake_rollout(policy, task, seed, film):  # the environment is not what this test is about
+        seen.append(torch.get_num_threads())
+        return {"seed": seed, "max_stage": 0, "success": False, "return": 0.0, "max_reward": 0.0, "steps": 1,
+                "frames": None}
+
+    monkeypatch.setattr(ev, "rollout", fake_rollout)
+    before = torch.get_num_threads()
+    try:
+        for budget in (1, 2):
+            torch.set_num_threads(budget)
+            ev.evaluate(ev.EvalConfig(ckpt=str(tmp_path / "p.safetensors"), task="transfer_cube", episodes=2,
+                                      seed=7, progress=False, out=str(tmp_path / f"eval_{budget}.json")))
+            assert torch.get_num_threads() == budget
+    finally:
+        torch.set_num_threads(before)
+    assert seen == [1, 1, 2, 2]
+
+
 def test_bf16_autocast_training_runs(tiny_data, tmp_path):
     train(_train_cfg(tiny_data, tmp_path / "bf16", steps=2, bf16=True))
     losses = _losses(tmp_path / "bf16")
