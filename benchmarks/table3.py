@@ -278,7 +278,7 @@ def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
     ckpt_path = run_dir / "last.safetensors"
     ckpt = load_checkpoint(ckpt_path)
     inference = recipe_inference(cell.preset, **overrides)
-    train_threads = torch.get_num_threads()  # before evaluate, which sets its own
+    train_threads = torch.get_num_threads()  # the count training ran with (evaluate gives it back)
     r = evaluate(EvalConfig(ckpt=str(ckpt_path), task=cell.task, episodes=args.episodes, seed=EVAL_SEED,
                             workers=args.workers, **inference,
                             out=str(run_dir / f"eval_{study}.json"), progress=args.progress))
