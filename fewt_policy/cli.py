@@ -407,7 +407,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     An expected error prints one line, ``fewt <command>: error: <message>``, and exits with 2 for a
     usage error (a value that cannot work, found before anything starts) or 1 for a runtime error
-    (missing or damaged data or checkpoint, a failed run). ``-v`` adds the traceback.
+    (missing or damaged data or checkpoint, a failed run). Ctrl-C prints ``fewt <command>: interrupted``
+    and exits with 130, the shell's code for it (a training run has saved the step it reached by then).
+    ``-v`` adds the traceback.
     """
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -420,6 +422,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err)
         print(f"fewt {args.command}: error: {message}", file=sys.stderr)
         return 2 if isinstance(err, UsageError) else 1
+    except KeyboardInterrupt:
+        if args.verbose:
+            logging.getLogger("fewt").exception("traceback")
+        print(f"fewt {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -4,6 +4,12 @@ A step-based loop (ACT's 2000 "epochs" of 40 episodes at batch 8 are about 10k s
 periodic validation, CSV and TensorBoard scalars (loss, L1, KL, lr, grad norm, every FE-EMA
 alpha), atomic best/last checkpoints and exact resumption. Under ``torchrun`` it trains with DDP
 (NCCL on GPUs, gloo on CPUs).
+
+SIGTERM (a scheduler's preemption, ``docker stop``, ``kill``) or Ctrl-C stops a run cleanly: the
+step under way finishes, ``last.safetensors`` is written at that step, and the signal then takes
+its usual course (the process ends with SIGTERM's status; Ctrl-C raises ``KeyboardInterrupt``).
+A rerun with ``resume`` goes on from that step with nothing lost. A SIGKILL, which cannot be
+caught, loses at most the steps since the last ``save_every`` checkpoint.
 """
 
 from __future__ import annotations
@@ -15,6 +21,8 @@ import logging
 import math
 import os
 import random
+import signal
+import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -328,6 +336,47 @@ def _resolve_bf16(cfg: TrainConfig, device: torch.device) -> bool:
     return cfg.bf16
 
 
+class _StopOnSignal:
+    """While active, SIGTERM and SIGINT only set ``signum``, so the loop can stop between steps.
+
+    ``deliver()`` restores the previous handlers and, if a signal came, raises it again so that it
+    takes its usual course once the run is saved. A second signal of the same kind before then is
+    not deferred: it goes to the previous handler at once (a user pressing Ctrl-C twice means it).
+    Only the main thread can own signal handlers; elsewhere this does nothing.
+    """
+
+    SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self.previous: dict[int, Any] = {}
+
+    def __enter__(self) -> _StopOnSignal:
+        if threading.current_thread() is threading.main_thread():
+            self.previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        return self
+
+    def _handle(self, signum: int, frame) -> None:
+        if self.signum is None:
+            self.signum = signum
+            return
+        self.restore()
+        signal.raise_signal(signum)
+
+    def restore(self) -> None:
+        for s, handler in self.previous.items():
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)  # None: set outside Python
+        self.previous = {}
+
+    def __exit__(self, *exc) -> None:
+        self.restore()
+
+    def deliver(self) -> None:
+        self.restore()
+        if self.signum is not None:
+            signal.raise_signal(self.signum)
+
+
 def _device(cfg: TrainConfig, local_rank: int) -> torch.device:
     if cfg.device == "auto":
         return torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
@@ -473,6 +522,33 @@ class _Trainer:
         if self.rank == 0 and cfg.keep_every and step % cfg.keep_every == 0:
             save_checkpoint(self.out / f"step_{step:06d}.safetensors", self.policy, **self.resume_state())
 
+    def _loop(self, loader: DataLoader, bar, stop: _StopOnSignal) -> None:
+        """The steps; after each one, stop if any rank got SIGTERM or SIGINT (all ranks at the same step)."""
+        for batch in loader:
+            info, grad_norm = self._optimise(batch)
+            bar.update(1)
+            bar.set_postfix(loss=f"{info['loss']:.3f}")
+            self._after_step(info, grad_norm)
+            asked = stop.signum is not None
+            if self.world > 1:
+                flag = torch.tensor([float(asked)], device=self.device)
+                dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+                asked = bool(flag.item())
+                if asked and stop.signum is None:
+                    stop.signum = signal.SIGTERM  # another rank was stopped: stop here too
+            if asked and self.step < self.cfg.steps:
+                return
+
+    def _save_on_stop(self, signum: int) -> None:
+        name = signal.Signals(signum).name
+        if self.step == self.cfg.steps:  # the run had finished: its last checkpoint is already written
+            logger.info("%s after the last step; the run is complete", name)
+            return
+        if self.rank == 0:
+            save_checkpoint(self.last_path, self.policy, **self.resume_state())
+            logger.warning("stopped by %s at step %d of %d; %s is written at that step: rerun with resume to go on",
+                           name, self.step, self.cfg.steps, self.last_path)
+
     def run(self) -> dict[str, Any]:
         from tqdm import tqdm
 
@@ -485,19 +561,22 @@ class _Trainer:
         self.t0 = time.perf_counter()
         bar = tqdm(total=cfg.steps, initial=self.step, desc="Training", unit="step",
                    disable=not cfg.progress or self.rank)
-        try:
-            for batch in loader:
-                info, grad_norm = self._optimise(batch)
-                bar.update(1)
-                bar.set_postfix(loss=f"{info['loss']:.3f}")
-                self._after_step(info, grad_norm)
-        finally:
-            bar.close()
-            if self.log is not None:
-                self.log.close()
-            self.train_set.close()
-            if self.val_set is not None:
-                self.val_set.close()
+        with _StopOnSignal() as stop:
+            try:
+                self._loop(loader, bar, stop)
+            except Exception:
+                if stop.signum is None:  # a DataLoader worker killed by the same signal: stop as asked
+                    raise
+            finally:
+                bar.close()
+                if self.log is not None:
+                    self.log.close()
+                self.train_set.close()
+                if self.val_set is not None:
+                    self.val_set.close()
+            if stop.signum is not None:
+                self._save_on_stop(stop.signum)
+                stop.deliver()
         if self.val_set is None and self.rank == 0:  # no validation split: the last weights are the best we know
             save_checkpoint(self.best_path, self.policy, step=self.step, val_loss=None)
         if self.world > 1:

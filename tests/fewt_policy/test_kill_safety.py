@@ -1,4 +1,5 @@
-"""SIGKILL at any moment: rerunning resumes, nothing partial is left, results equal an uninterrupted run."""
+"""SIGKILL at any moment: rerunning resumes, nothing partial is left, results equal an uninterrupted run.
+SIGTERM and Ctrl-C during training: the step reached is saved, and the rerun loses nothing."""
 
 import csv
 import json
@@ -84,6 +85,52 @@ def test_killed_training_resumes_with_the_same_losses(tmp_path, moment):
     _run(*_train_args(data, part, 8))
     assert _losses(part) == _losses(full)
     assert _hidden(part) == []  # no half-written checkpoint or log survives the rerun
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_stopped_training_saves_the_step_it_reached(tmp_path, signum):
+    from fewt_policy.train import load_checkpoint
+
+    data = write_episodes(tmp_path / "data", n=3)
+    full, part = tmp_path / "full", tmp_path / "part"
+    steps = 60  # long enough that the signal lands mid-run
+    args = lambda out: [*_train_args(data, out, steps), "--save-every", str(10 * steps), "--val-every", str(steps)]  # noqa: E731
+    proc = _start(*args(part))
+    t0 = time.monotonic()
+    while len(_losses(part) if (part / "metrics.csv").exists() else []) < 3:
+        assert proc.poll() is None and time.monotonic() - t0 < 300, proc.stderr.read()[-3000:]
+        time.sleep(0.01)
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=120)
+    # Once the run is saved the signal takes its usual course: death by SIGTERM; for Ctrl-C a
+    # KeyboardInterrupt, which the CLI turns into one line and the shell's exit code 130.
+    assert proc.returncode == (-signal.SIGTERM if signum == signal.SIGTERM else 130), err[-3000:]
+    assert f"stopped by {signal.Signals(signum).name} at step" in err
+    reached = load_checkpoint(part / "last.safetensors")["step"]
+    assert 3 <= reached < steps  # no periodic checkpoint was due: this one was written on the signal
+    assert int(_losses(part)[-1][0]) == reached  # the step that finished before it stopped
+    assert _hidden(part) == []
+    if signum == signal.SIGTERM:  # going on from a checkpoint written on a signal; either signal writes the same
+        _run(*args(part))
+        _run(*args(full))
+        assert _losses(part) == _losses(full)
+
+
+def test_a_signal_during_training_is_held_until_the_step_ends_then_delivered():
+    from fewt_policy.train import _StopOnSignal
+
+    before = signal.getsignal(signal.SIGINT)
+    with _StopOnSignal() as stop:
+        signal.raise_signal(signal.SIGINT)  # held: no KeyboardInterrupt here
+        assert stop.signum == signal.SIGINT
+        with pytest.raises(KeyboardInterrupt):  # once saved, it takes its usual course
+            stop.deliver()
+    assert signal.getsignal(signal.SIGINT) is before
+    with _StopOnSignal() as stop:
+        signal.raise_signal(signal.SIGINT)
+        with pytest.raises(KeyboardInterrupt):  # a second Ctrl-C is not held
+            signal.raise_signal(signal.SIGINT)
+    assert signal.getsignal(signal.SIGINT) is before
 
 
 def test_killed_recording_resumes_without_partial_files(tmp_path):
