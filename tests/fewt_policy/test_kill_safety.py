@@ -156,10 +156,11 @@ def test_killed_evaluation_resumes_with_identical_results(tmp_path):
 
     ckpt = tmp_path / "p.safetensors"
     save_checkpoint(ckpt, FEWTPolicy(make_config("act", **{**TINY, "image_size": (48, 64)})), step=0)
-    args = ["eval", "--ckpt", str(ckpt), "--task", "transfer_cube", "--episodes", "3", "--seed", "5"]
+    args = ["eval", "--ckpt", str(ckpt), "--task", "transfer_cube", "--episodes", "2", "--seed", "5"]
     _run(*args, "--out", str(tmp_path / "full.json"))
     log = tmp_path / ".part.json.rollouts.jsonl"
     proc = _start(*args, "--out", str(tmp_path / "part.json"))
+    # The log's first line is its key; the second is the first rollout: kill in the second one.
     assert _kill_when(proc, lambda: log.exists() and len(log.read_text().splitlines()) >= 2)
     assert not (tmp_path / "part.json").exists()
     _run(*args, "--out", str(tmp_path / "part.json"))
