@@ -271,8 +271,10 @@ def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
     run_dir = Path(args.runs) / study / cell.name
     reused = reuse_recipe_run(cell, args, run_dir)
     t0 = time.perf_counter()
+    # A SIGTERM saves the step reached; a SIGKILL (a machine taken away) loses the steps since the last
+    # checkpoint: at the 1.1-2 steps/s of this CPU, 250 steps are 2-4 minutes. A 150 MB write takes under 1 s.
     summary = train(TrainConfig(data=str(data), preset=cell.preset, scale="cpu", steps=args.steps, out=str(run_dir),
-                                seed=cell.seed, val_every=1000, save_every=500, resume=True, overrides=overrides,
+                                seed=cell.seed, val_every=1000, save_every=250, resume=True, overrides=overrides,
                                 progress=args.progress))
     logger.info("%s: trained in %.0f s this call", cell.name, time.perf_counter() - t0)
     ckpt_path = run_dir / "last.safetensors"
