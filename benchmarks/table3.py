@@ -342,17 +342,31 @@ def table3(rows: list[dict], image_sizes: dict[str, tuple[int, int]]) -> str:
     return table(header, out)
 
 
+def trained_on(row: dict) -> str:
+    """Where and how a cell trained, from what its result records: CPU capability, precision, and how
+    many cells trained at once (``?`` for what a result does not say)."""
+    precision = {True: "bf16", False: "fp32"}.get(row.get("bf16"), "?")
+    if "jobs" in row or "torch_threads" in row:
+        at_once = "alone" if cell_jobs(row) == 1 else f"{cell_jobs(row)} at once"
+    else:
+        at_once = "?"
+    where = f"{row.get('cpu_capability') or '?'} {precision}, {at_once}"
+    if where == "? ?, ?":
+        where = "not recorded"
+    return where if row.get("trained_by") == "benchmarks/table3.py" else f"{where} ({Path(row['trained_by']).name})"
+
+
 def per_cell_table(rows: list[dict]) -> str:
-    """One line per finished cell."""
+    """One line per finished cell, with its wall-clock minutes (training, rollouts) and where it trained."""
     out = []
     for r in sorted(rows, key=lambda r: (r["tier"], r["task"], r["image_size"], ROWS.index(r["preset"]), r["seed"])):
         counts = " / ".join(str(r["stage_counts"][s]) for s in r["stage_names"])
-        minutes = f"{r['train_seconds'] / 60:.0f}" if r.get("train_seconds") else "?"
+        minutes = [f"{r[k] / 60:.0f}" if r.get(k) else "?" for k in ("train_seconds", "eval_seconds")]
         out.append([r["tier"], r["task"], "x".join(map(str, r["image_size"])), f"`{r['preset']}`", str(r["seed"]),
-                    str(r["step"]), minutes, f"{r['successes']}/{r['episodes']}", _pct(r["successes"], r["episodes"]),
-                    counts])
-    return table(["tier", "task", "image", "preset", "seed", "steps", "train min", "successes", "success % (95% CI)",
-                  "per-stage counts"], out)
+                    str(r["step"]), *minutes, trained_on(r), f"{r['successes']}/{r['episodes']}",
+                    _pct(r["successes"], r["episodes"]), counts])
+    return table(["tier", "task", "image", "preset", "seed", "steps", "train min", "rollout min", "trained on",
+                  "successes", "success % (95% CI)", "per-stage counts"], out)
 
 
 def _cell(row: dict) -> Cell:

@@ -319,3 +319,19 @@ def test_fig3_shows_the_rows_kept_for_one_seed_and_refuses_mismatched_frames(tmp
     rows.append(keep("act", 0, frame=255 - frame))
     with pytest.raises(ValueError, match="different frames"):
         table3._analysis_figures("insertion", rows, tmp_path, "s", tmp_path / "figs")
+
+
+def test_the_per_cell_table_says_where_each_cell_trained():
+    t3 = _table3()
+    base = dict(tier="secondary", task="transfer_cube", image_size=[120, 160], preset="ema_act", seed=0, step=12000,
+                stage_names=["touched", "transferred"], stage_counts={"touched": 50, "transferred": 40},
+                successes=40, episodes=50, trained_by="benchmarks/table3.py")
+    rows = [{**base, "train_seconds": 7800, "eval_seconds": 258, "cpu_capability": "AVX2", "bf16": False, "jobs": 1},
+            {**base, "seed": 1, "train_seconds": 5400, "cpu_capability": "AVX512", "bf16": True, "torch_threads": 1},
+            {**base, "seed": 2, "trained_by": "benchmarks/cpu_recipe.py"}]
+    lines = t3.per_cell_table(rows).splitlines()
+    assert "| train min | rollout min | trained on |" in lines[0]
+    # minutes from seconds; one thread and no `jobs` recorded: a --jobs 2 shard; nothing recorded: said so
+    assert "| 130 | 4 | AVX2 fp32, alone |" in lines[2]
+    assert "| 90 | ? | AVX512 bf16, 2 at once |" in lines[3]
+    assert "| ? | ? | not recorded (cpu_recipe.py) |" in lines[4]
