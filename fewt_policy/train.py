@@ -377,6 +377,15 @@ class _StopOnSignal:
             signal.raise_signal(self.signum)
 
 
+def _leave_stop_signals_to_the_trainer(worker_id: int) -> None:
+    """In a DataLoader worker: ignore SIGTERM and SIGINT, which a ``kill`` of the process group or a
+    Ctrl-C also sends to the workers. The trainer then stops between steps and shuts its workers
+    down; a worker killed by the signal would make PyTorch raise at any point of a step instead.
+    A worker whose trainer has died ends by itself (PyTorch's workers watch their parent)."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _device(cfg: TrainConfig, local_rank: int) -> torch.device:
     if cfg.device == "auto":
         return torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
@@ -471,7 +480,8 @@ class _Trainer:
         # Note: the loader gets its own generator; otherwise creating its iterator draws from the global RNG
         # and a resumed run would see other dropout masks and CVAE noise than an uninterrupted one.
         return DataLoader(self.train_set, batch_size=self.batch_size, sampler=sampler, num_workers=cfg.num_workers,
-                          collate_fn=default_collate, generator=torch.Generator().manual_seed(cfg.seed))
+                          collate_fn=default_collate, generator=torch.Generator().manual_seed(cfg.seed),
+                          worker_init_fn=_leave_stop_signals_to_the_trainer)
 
     def resume_state(self) -> dict[str, Any]:
         """What every checkpoint carries so that a run can go on from it."""
@@ -524,7 +534,12 @@ class _Trainer:
 
     def _loop(self, loader: DataLoader, bar, stop: _StopOnSignal) -> None:
         """The steps; after each one, stop if any rank got SIGTERM or SIGINT (all ranks at the same step)."""
-        for batch in loader:
+        batches = iter(loader)
+        while True:
+            try:
+                batch = next(batches)
+            except StopIteration:
+                return
             info, grad_norm = self._optimise(batch)
             bar.update(1)
             bar.set_postfix(loss=f"{info['loss']:.3f}")
@@ -564,9 +579,6 @@ class _Trainer:
         with _StopOnSignal() as stop:
             try:
                 self._loop(loader, bar, stop)
-            except Exception:
-                if stop.signum is None:  # a DataLoader worker killed by the same signal: stop as asked
-                    raise
             finally:
                 bar.close()
                 if self.log is not None:

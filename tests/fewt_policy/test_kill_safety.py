@@ -18,9 +18,9 @@ from tests.fewt_policy.episodes import TINY, write_episodes
 pytestmark = pytest.mark.slow
 
 
-def _start(*args) -> subprocess.Popen:
+def _start(*args, own_group: bool = False) -> subprocess.Popen:
     env = dict(os.environ, MUJOCO_GL="egl", OMP_NUM_THREADS="1")
-    return subprocess.Popen([sys.executable, "-m", "fewt_policy.cli", *args], env=env,
+    return subprocess.Popen([sys.executable, "-m", "fewt_policy.cli", *args], env=env, start_new_session=own_group,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
@@ -94,13 +94,16 @@ def test_stopped_training_saves_the_step_it_reached(tmp_path, signum):
     data = write_episodes(tmp_path / "data", n=3)
     full, part = tmp_path / "full", tmp_path / "part"
     steps = 60  # long enough that the signal lands mid-run
-    args = lambda out: [*_train_args(data, out, steps), "--save-every", str(10 * steps), "--val-every", str(steps)]  # noqa: E731
-    proc = _start(*args(part))
+    # With a DataLoader worker, and the signal sent to the whole process group, as a scheduler's
+    # preemption or a Ctrl-C in a terminal does: the worker gets it too.
+    args = lambda out: [*_train_args(data, out, steps), "--save-every", str(10 * steps), "--val-every",  # noqa: E731
+                        str(steps), "--workers", "1"]
+    proc = _start(*args(part), own_group=True)
     t0 = time.monotonic()
     while len(_losses(part) if (part / "metrics.csv").exists() else []) < 3:
         assert proc.poll() is None and time.monotonic() - t0 < 300, proc.stderr.read()[-3000:]
         time.sleep(0.01)
-    proc.send_signal(signum)
+    os.killpg(proc.pid, signum)
     _, err = proc.communicate(timeout=120)
     # Once the run is saved the signal takes its usual course: death by SIGTERM; for Ctrl-C a
     # KeyboardInterrupt, which the CLI turns into one line and the shell's exit code 130.
