@@ -56,7 +56,9 @@ seed 0) is imported from its committed result JSON when its weights are not on t
 (``import_recipe_result``).
 
 ``--plan`` lists every cell, the step its checkpoint reached, and the time left, priced from the
-finished cells of the same resolution on a CPU of the same capability (``plan``).
+finished cells of the same resolution on a CPU of the same capability (``plan``). ``--commit``
+git-commits each result (its JSON and analysis file, nothing else) as it lands, with its counts in
+the message, so a machine lost mid-study loses no finished cell (``commit_result``).
 """
 
 from __future__ import annotations
@@ -256,6 +258,8 @@ def import_if_gone(cell: Cell, args, study: str, out: Path) -> bool:
     write_json(out, result)
     logger.info("%s: imported from %s (trained and rolled out by benchmarks/cpu_recipe.py)", cell.name,
                 result["imported_from"])
+    if getattr(args, "commit", False):  # callers that build their own Namespace may leave it out
+        commit_result([out], result_message(result), Path(args.runs) / ".commit.lock")
     return True
 
 
@@ -306,7 +310,42 @@ def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
         save_analysis(run_dir, analysis_file(out.parent, cell))
     except Exception:
         logger.exception("%s: its Grad-CAM / TS-DWT analysis failed; the report retries it", cell.name)
+    if args.commit:
+        commit_result([out, analysis_file(out.parent, cell)], result_message(result), Path(args.runs) / ".commit.lock")
     return result
+
+
+def result_message(r: dict) -> str:
+    """A commit message that says what a cell result is: its counts, steps, minutes and where it trained."""
+    stages = " / ".join(f"{k} {v}" for k, v in r["stage_counts"].items())
+    minutes = f"trained {r['train_seconds'] / 60:.0f} min" if r.get("train_seconds") else "training time not recorded"
+    return (f"table3 result: {r['task']} {'x'.join(map(str, r['image_size']))} {r['preset']} seed {r['seed']}: "
+            f"{r['successes']}/{r['episodes']} ({stages}), {r['step']} steps, {minutes}, {trained_on(r)}, "
+            f"by {r['trained_by']}")
+
+
+def commit_result(paths: list[Path], message: str, lock: Path) -> bool:
+    """``git commit`` just ``paths`` (a result and its analysis) in the repository that holds them, so a
+    result survives the machine (``--commit``); nothing else staged goes into the commit. Shards commit
+    one at a time (an ``flock`` on ``lock``). A failure (no repository, no git identity) is logged, and
+    the result file stands; False then."""
+    import fcntl
+    import subprocess
+
+    paths = [p.resolve() for p in paths if p.exists()]
+    cwd = paths[0].parent
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    with open(lock, "w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        names = [str(p) for p in paths]
+        for cmd in (["git", "add", "--", *names], ["git", "commit", "-q", "-m", message, "--", *names]):
+            proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+            if proc.returncode != 0:
+                logger.warning("--commit: `%s` failed (%s); %s stays uncommitted", " ".join(cmd[:2]),
+                               (proc.stderr or proc.stdout).strip()[-500:], paths[0].name)
+                return False
+    logger.info("committed %s", ", ".join(p.name for p in paths))
+    return True
 
 
 def load_results(results: Path) -> list[dict]:
@@ -670,6 +709,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="cells run at once, each shard in its own process with one torch thread and one "
                          "rollout worker (2 on the 2-core CPU: about 1.5x the cells per hour)")
     ap.add_argument("--shard", default=None, help=argparse.SUPPRESS)  # "i/n": the cells --jobs gives one process
+    ap.add_argument("--commit", action="store_true",
+                    help="git-commit each result (JSON and analysis) as it lands, so it survives the machine")
     ap.add_argument("--plan", action="store_true", help="list the cells and what is done; run nothing")
     ap.add_argument("--report-only", action="store_true", help="only rebuild the tables and figures")
     ap.add_argument("--no-progress", dest="progress", action="store_false")

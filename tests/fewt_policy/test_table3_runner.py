@@ -43,8 +43,22 @@ def test_tiny_grid_writes_results_and_resumes(tmp_path):
     from fewt_policy import SCALES
     from fewt_policy.train import native_bf16
 
-    first = _run(tmp_path, "--jobs", "2")  # one cell per process, one thread each
-    (study,) = list((tmp_path / "results").iterdir())
+    repo = tmp_path / "results"  # a repository of its own, for --commit
+    for cmd in (["init", "-q", str(repo)], ["-C", str(repo), "config", "user.email", "t@example.org"],
+                ["-C", str(repo), "config", "user.name", "t"], ["-C", str(repo), "commit", "-q", "--allow-empty",
+                                                              "-m", "start"]):
+        subprocess.run(["git", *cmd], check=True, capture_output=True)
+    (repo / "staged.txt").write_text("not a result")
+    subprocess.run(["git", "-C", str(repo), "add", "staged.txt"], check=True)
+    first = _run(tmp_path, "--jobs", "2", "--commit")  # one cell per process, one thread each
+    (study,) = [p for p in repo.iterdir() if p.name not in (".git", "staged.txt")]
+    # each shard committed its own result and analysis, one commit each, and nothing else that was staged
+    log = subprocess.run(["git", "-C", str(repo), "log", "--format=%s", "--name-only"], check=True,
+                         capture_output=True, text=True).stdout
+    assert log.count("table3 result: transfer_cube 120x160 ") == 2 and "staged.txt" not in log, log
+    for preset in ("act", "fewt"):
+        assert f"{study.name}/transfer_cube_120x160_{preset}_seed0.json" in log
+        assert f"{study.name}/transfer_cube_120x160_{preset}_seed0.analysis.npz" in log
     assert sorted(p.name for p in (tmp_path / "runs" / study.name).glob("shard*.log")) == ["shard0.log", "shard1.log"]
     assert "shard 1:" in first.stderr
     assert study.name.startswith(SCALES["cpu"].digest() + "-")  # a smoke run is never the study itself
