@@ -561,7 +561,8 @@ class _Trainer:
             return
         if self.rank == 0:
             save_checkpoint(self.last_path, self.policy, **self.resume_state())
-            logger.warning("stopped by %s at step %d of %d; %s is written at that step: rerun with resume to go on",
+            logger.warning("stopped by %s at step %d of %d; %s is written at that step: rerun with --resume "
+                           "(TrainConfig.resume) to go on",
                            name, self.step, self.cfg.steps, self.last_path)
 
     def run(self) -> dict[str, Any]:
