@@ -283,7 +283,9 @@ def _add_train(sub) -> None:
              channels_last=dict(action=argparse.BooleanOptionalAction, help="NHWC backbone (default: the recipe's)"),
              compile=dict(action="store_true", help="torch.compile the network"),
              device=dict(choices=["auto", "cpu", "cuda"]),
-             resume=dict(action="store_true", help="continue from OUT/last.safetensors (or a legacy last.pt)"))
+             resume=dict(action="store_true", help="continue from OUT/last.safetensors (or a legacy last.pt)"),
+             overwrite=dict(action="store_true", help="start again in an OUT that holds a run, replacing it "
+                            "(without this or --resume such an OUT is refused)"))
     p.add_argument("--set", type=parse_override, action="append", metavar="KEY=VALUE",
                    help="override a policy config field (JSON value), repeatable")
     p.set_defaults(func=_cmd_train)

@@ -37,7 +37,7 @@ from torch.utils.data import DataLoader, default_collate
 from freqattn import FEEMA
 from sim_tasks.atomic import atomic_write
 
-from .checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint, save_checkpoint
+from .checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint, peek_checkpoint, save_checkpoint
 from .configuration_fewt import INFERENCE_FIELDS, FEWTConfig
 from .dataset import ChunkSampler, EpisodeDataset, compute_norm_stats, list_episodes, split_episodes
 from .lerobot_io import resolve_data
@@ -83,6 +83,9 @@ class TrainConfig:
         compile: ``torch.compile`` the network.
         device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
         resume: Continue from ``out/last.safetensors`` (or a legacy ``last.pt``).
+        overwrite: Start afresh in an ``out`` that holds a run, replacing its checkpoints and metrics.
+            Without it (or ``resume``) such an ``out`` is refused, so a rerun that forgot ``resume``
+            after a stop cannot wipe the run it meant to continue.
         overrides: Policy config field overrides (e.g. ``{"chunk_size": 50}``).
         progress: Show a tqdm progress bar.
         tensorboard: Write TensorBoard scalars.
@@ -108,6 +111,7 @@ class TrainConfig:
     compile: bool = False
     device: str = "auto"
     resume: bool = False
+    overwrite: bool = False
     overrides: dict[str, Any] = field(default_factory=dict)
     progress: bool = True
     tensorboard: bool = True
@@ -138,6 +142,9 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.batch_size must be a positive int or None; got {self.batch_size!r}")
         if self.num_workers < 0:
             raise ValueError(f"TrainConfig.num_workers must be >= 0; got {self.num_workers!r}")
+        if self.resume and self.overwrite:
+            raise ValueError("TrainConfig.resume and TrainConfig.overwrite contradict each other: resume continues "
+                             "the run in `out`, overwrite starts it again; choose one")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"TrainConfig.device must be 'auto', 'cpu' or 'cuda'; got {self.device!r}")
 
@@ -336,6 +343,22 @@ def _resolve_bf16(cfg: TrainConfig, device: torch.device) -> bool:
     return cfg.bf16
 
 
+def _refuse_to_overwrite(cfg: TrainConfig, out: Path) -> None:
+    """A fresh start (neither ``resume`` nor ``overwrite``) in a folder that holds a run's checkpoint
+    would replace it: refuse, saying how far that run got and what to pass instead."""
+    if cfg.resume or cfg.overwrite:
+        return
+    held = next((out / n for n in ("last.safetensors", "last.pt") if (out / n).exists()), None)
+    if held is None:
+        return
+    try:
+        step = f" at step {peek_checkpoint(held)['step']}"
+    except (CheckpointError, KeyError):  # e.g. a legacy last.pt, which only load_checkpoint reads
+        step = ""
+    raise ValueError(f"{out} already holds a training run ({held.name}{step}); pass --resume (TrainConfig.resume) "
+                     f"to go on from it, --overwrite (TrainConfig.overwrite) to start again there, or another --out")
+
+
 class _StopOnSignal:
     """While active, SIGTERM and SIGINT only set ``signum``, so the loop can stop between steps.
 
@@ -403,6 +426,7 @@ class _Trainer:
         if self.world > 1 and not dist.is_initialized():
             dist.init_process_group(backend="nccl" if self.device.type == "cuda" else "gloo")
         self.out = Path(cfg.out)
+        _refuse_to_overwrite(cfg, self.out)
         self.pcfg = cfg.policy_config()
         self.batch_size = cfg.batch_size or self.pcfg.batch_size
         self._open_data()

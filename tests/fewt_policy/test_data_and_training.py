@@ -437,3 +437,19 @@ def test_torch_compile_training_matches_eager_and_checkpoints_load(tiny_data, tm
     eager, compiled = _losses(tmp_path / "eager"), _losses(tmp_path / "compiled")
     np.testing.assert_allclose([v for _, v in compiled], [v for _, v in eager], rtol=1e-4)
     assert isinstance(load_policy(tmp_path / "compiled" / "last.safetensors"), torch.nn.Module)
+
+
+def test_a_fresh_start_in_a_folder_that_holds_a_run_is_refused(tiny_data, tmp_path):
+    out = tmp_path / "run"
+    cfg = dict(data=str(tiny_data), preset="act", steps=2, out=str(out), save_every=1, val_every=2,
+               overrides=dict(TINY), progress=False, tensorboard=False)
+    train(TrainConfig(**cfg))
+    before = (out / "last.safetensors").read_bytes()
+    with pytest.raises(ValueError, match=r"holds a training run \(last\.safetensors at step 2\); pass --resume"):
+        train(TrainConfig(**{**cfg, "steps": 3}))  # forgot resume: the run is left alone
+    assert (out / "last.safetensors").read_bytes() == before
+    assert train(TrainConfig(**{**cfg, "steps": 3, "resume": True}))["step"] == 3
+    assert train(TrainConfig(**{**cfg, "overwrite": True}))["step"] == 2  # asked for: started again
+    assert peek_checkpoint(out / "last.safetensors")["step"] == 2
+    with pytest.raises(ValueError, match="resume and TrainConfig.overwrite contradict"):
+        TrainConfig(**{**cfg, "resume": True, "overwrite": True})
