@@ -531,10 +531,16 @@ class _Trainer:
         return info, grad_norm
 
     def _log(self, info: Mapping[str, float], grad_norm: float) -> None:
-        samples_per_s = (self.step - self.start_step) * self.batch_size * self.world / (time.perf_counter() - self.t0)
+        """One row of scalars. ``train/samples_per_s`` is the pace since this process started training;
+        ``train/samples_per_s_window`` the pace since the previous row, which shows a slow or paused host
+        (a SIGSTOP, a neighbour) where it happens instead of averaging it into every later row."""
+        now, per_step = time.perf_counter(), self.batch_size * self.world
+        last_step, last_t = self._last_log
+        self._last_log = (self.step, now)
         scalars = {"train/loss": info["loss"], "train/l1": info["l1"], "train/kl": info["kl"],
                    "train/lr": self.optimizer.param_groups[0]["lr"], "train/grad_norm": grad_norm,
-                   "train/samples_per_s": samples_per_s}
+                   "train/samples_per_s": (self.step - self.start_step) * per_step / (now - self.t0),
+                   "train/samples_per_s_window": (self.step - last_step) * per_step / (now - last_t)}
         scalars.update({f"alpha/{k}": v for k, v in alpha_values(self.policy).items()})
         self.log.log(self.step, scalars)
 
@@ -599,6 +605,7 @@ class _Trainer:
         self.base_lrs = [g["lr"] for g in self.policy.parameter_groups()]  # the schedule scales these (stateless)
         self.policy.train()
         self.t0 = time.perf_counter()
+        self._last_log = (self.step, self.t0)
         bar = tqdm(total=cfg.steps, initial=self.step, desc="Training", unit="step",
                    disable=not cfg.progress or self.rank)
         with _StopOnSignal() as stop:

@@ -174,8 +174,12 @@ def test_tiny_policy_overfits_one_episode(tmp_path):
     train(cfg)
     losses = _losses(tmp_path / "run")
     with open(tmp_path / "run" / "metrics.csv") as f:
-        l1 = [float(r["train/l1"]) for r in csv.DictReader(f)]
+        rows = list(csv.DictReader(f))
+    l1 = [float(r["train/l1"]) for r in rows]
     assert l1[0] > 0.5 and l1[-1] < 0.1, l1
+    # the pace since the previous row: over the first row's span it is the pace since the start
+    window, overall = ([float(r[f"train/samples_per_s{k}"]) for r in rows] for k in ("_window", ""))
+    assert window[0] == overall[0] and all(w > 0 for w in window) and len(window) == 20
     assert losses[-1][0] == 200
     policy = load_policy(tmp_path / "run" / "last.safetensors")
     ds = EpisodeDataset(list_episodes(data), policy.config)
