@@ -21,6 +21,7 @@ import logging
 import math
 import os
 import random
+import shutil
 import signal
 import threading
 import time
@@ -83,7 +84,8 @@ class TrainConfig:
         compile: ``torch.compile`` the network.
         device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
         resume: Continue from ``out/last.safetensors`` (or a legacy ``last.pt``).
-        overwrite: Start afresh in an ``out`` that holds a run, replacing its checkpoints and metrics.
+        overwrite: Start afresh in an ``out`` that holds a run: its checkpoints (kept ones too), metrics,
+            TensorBoard events and ``config.json`` are deleted first.
             Without it (or ``resume``) such an ``out`` is refused, so a rerun that forgot ``resume``
             after a stop cannot wipe the run it meant to continue.
         overrides: Policy config field overrides (e.g. ``{"chunk_size": 50}``).
@@ -343,10 +345,26 @@ def _resolve_bf16(cfg: TrainConfig, device: torch.device) -> bool:
     return cfg.bf16
 
 
-def _refuse_to_overwrite(cfg: TrainConfig, out: Path) -> None:
+def _run_files(out: Path) -> list[Path]:
+    """What a training run writes into ``out`` (not data converted there, nor evaluations)."""
+    names = ("last.safetensors", "best.safetensors", "last.pt", "best.pt", "metrics.csv", "config.json", "tb")
+    return [out / n for n in names if (out / n).exists()] + sorted(out.glob("step_*.safetensors"))
+
+
+def _refuse_to_overwrite(cfg: TrainConfig, out: Path, rank: int) -> None:
     """A fresh start (neither ``resume`` nor ``overwrite``) in a folder that holds a run's checkpoint
-    would replace it: refuse, saying how far that run got and what to pass instead."""
-    if cfg.resume or cfg.overwrite:
+    would replace it: refuse, saying how far that run got and what to pass instead. With ``overwrite``
+    the old run's files go first (rank 0), so no kept checkpoint or TensorBoard event of it is left
+    beside the new run's."""
+    if cfg.resume:
+        return
+    if cfg.overwrite:
+        if rank == 0:
+            for f in _run_files(out):
+                if f.is_dir():
+                    shutil.rmtree(f)
+                else:
+                    f.unlink()
         return
     held = next((out / n for n in ("last.safetensors", "last.pt") if (out / n).exists()), None)
     if held is None:
@@ -426,7 +444,7 @@ class _Trainer:
         if self.world > 1 and not dist.is_initialized():
             dist.init_process_group(backend="nccl" if self.device.type == "cuda" else "gloo")
         self.out = Path(cfg.out)
-        _refuse_to_overwrite(cfg, self.out)
+        _refuse_to_overwrite(cfg, self.out, self.rank)
         self.pcfg = cfg.policy_config()
         self.batch_size = cfg.batch_size or self.pcfg.batch_size
         self._open_data()

@@ -453,7 +453,12 @@ def test_a_fresh_start_in_a_folder_that_holds_a_run_is_refused(tiny_data, tmp_pa
         train(TrainConfig(**{**cfg, "steps": 3}))  # forgot resume: the run is left alone
     assert (out / "last.safetensors").read_bytes() == before
     assert train(TrainConfig(**{**cfg, "steps": 3, "resume": True}))["step"] == 3
+    train(TrainConfig(**{**cfg, "steps": 4, "resume": True, "keep_every": 4}))
+    assert (out / "step_000004.safetensors").exists()
     assert train(TrainConfig(**{**cfg, "overwrite": True}))["step"] == 2  # asked for: started again
     assert peek_checkpoint(out / "last.safetensors")["step"] == 2
+    assert not (out / "step_000004.safetensors").exists()  # nothing of the old run is left beside the new one
+    with open(out / "metrics.csv") as f:
+        assert [int(r["step"]) for r in csv.DictReader(f)][-1] == 2
     with pytest.raises(ValueError, match="resume and TrainConfig.overwrite contradict"):
         TrainConfig(**{**cfg, "resume": True, "overwrite": True})
