@@ -276,7 +276,7 @@ def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
     reused = reuse_recipe_run(cell, args, run_dir)
     t0 = time.perf_counter()
     # A SIGTERM saves the step reached; a SIGKILL (a machine taken away) loses the steps since the last
-    # checkpoint: at the 1.1-2 steps/s of this CPU, 250 steps are 2-4 minutes. A 150 MB write takes under 1 s.
+    # checkpoint: at the 1.1-2.6 steps/s seen on this CPU, 250 steps are 1.6-4 minutes. A 150 MB write takes under 1 s.
     summary = train(TrainConfig(data=str(data), preset=cell.preset, scale="cpu", steps=args.steps, out=str(run_dir),
                                 seed=cell.seed, val_every=1000, save_every=250, resume=True, overrides=overrides,
                                 progress=args.progress))

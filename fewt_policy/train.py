@@ -351,7 +351,7 @@ def _run_files(out: Path) -> list[Path]:
     return [out / n for n in names if (out / n).exists()] + sorted(out.glob("step_*.safetensors"))
 
 
-def _refuse_to_overwrite(cfg: TrainConfig, out: Path, rank: int) -> None:
+def _prepare_out(cfg: TrainConfig, out: Path, rank: int) -> None:
     """A fresh start (neither ``resume`` nor ``overwrite``) in a folder that holds a run's checkpoint
     would replace it: refuse, saying how far that run got and what to pass instead. With ``overwrite``
     the old run's files go first (rank 0), so no kept checkpoint or TensorBoard event of it is left
@@ -444,7 +444,7 @@ class _Trainer:
         if self.world > 1 and not dist.is_initialized():
             dist.init_process_group(backend="nccl" if self.device.type == "cuda" else "gloo")
         self.out = Path(cfg.out)
-        _refuse_to_overwrite(cfg, self.out, self.rank)
+        _prepare_out(cfg, self.out, self.rank)
         self.pcfg = cfg.policy_config()
         self.batch_size = cfg.batch_size or self.pcfg.batch_size
         self._open_data()
