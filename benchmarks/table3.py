@@ -71,6 +71,7 @@ import os
 import re
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -413,8 +414,9 @@ def _cell(row: dict) -> Cell:
 
 
 def figures(rows: list[dict], study: str, runs: Path, results: Path, fig_dir: Path) -> list[Path]:
-    """Fig. 6 and Fig. 8 from the JSON files; Fig. 3 and Fig. 7 from the cells' kept analyses (made first for
-    the cells that have none and whose weights are still there)."""
+    """Fig. 6 and Fig. 8 from the JSON files; Fig. 3 and Fig. 7 from the primary cells' kept analyses (made first
+    for the cells that have none and whose weights are still there), and Fig. 3 of the secondary rows
+    (``<method>_<task>_secondary_<study>.png``) from theirs."""
     import numpy as np
 
     from fewt_policy.analysis.plots import plot_alpha, plot_success_distributions
@@ -435,6 +437,7 @@ def figures(rows: list[dict], study: str, runs: Path, results: Path, fig_dir: Pa
     fill_analyses(primary, runs, results)
     for task in TASKS:
         made += _analysis_figures(task, primary, results, study, fig_dir)
+    made += _secondary_figures(rows, results, study, fig_dir)
     return made
 
 
@@ -504,37 +507,73 @@ def _analysis_figures(task: str, rows: list[dict], results: Path, study: str, fi
     """
     import numpy as np
 
-    from fewt_policy.analysis.gradcam import cam_panel
     from fewt_policy.analysis.plots import plot_tsdwt_attention
 
-    kept: dict[int, dict[str, dict]] = {}
-    mine = [r for r in rows if r["task"] == task and r["preset"] in PRIMARY]
-    for r in sorted(mine, key=lambda r: PRIMARY.index(r["preset"])):  # the panel's order
-        path = analysis_file(results, _cell(r))
-        if path.exists():
-            with np.load(path) as z:
-                kept.setdefault(r["seed"], {})[r["preset"]] = {k: z[k] for k in z.files}
-    for a in kept.values():
-        frames = [v["frame"] for v in a.values()]
-        if not all(np.array_equal(f, frames[0]) for f in frames):
-            raise ValueError(f"{task}: the kept analyses of one training seed show different frames "
-                             f"({', '.join(str(v['episode']) for v in a.values())}); expected one")
+    seeds = sorted({r["seed"] for r in rows if r["task"] == task and r["tier"] == "primary"})
+    kept = {s: _one_frame(task, s, a) for s in seeds if (a := _kept(results, rows, task, s, PRIMARY))}
     made = []
     shown = ([s for s, a in sorted(kept.items()) if {"act", "fewt"} <= set(a)]
              or [s for s, a in sorted(kept.items()) if "fewt" in a and len(a) > 1])
     if shown:
-        seed, a = shown[0], kept[shown[0]]
-        first = next(iter(a.values()))
-        for method in CAM_METHODS:
-            heats = [(p.upper(), v[method].astype(np.float32)) for p, v in a.items()]
-            made.append(cam_panel(first["frame"], heats, fig_dir / f"{method}_{task}_{study}.png", method=method,
-                                  title=f"{method} of the first action, {task}, {first['episode']} frame 0, "
-                                        f"training seed {seed}"))
+        made += _cam_panels(task, shown[0], kept[shown[0]], fig_dir, f"{task}_{study}")
     fewt = [a["fewt"] for _, a in sorted(kept.items()) if "tsdwt_weights" in a.get("fewt", {})]
     if fewt:
         att = {k: fewt[0][f"tsdwt_{k}"].astype(np.float32) for k in ("weights", "before", "after")}
         made.append(plot_tsdwt_attention(att, fig_dir / f"tsdwt_{task}_{study}.png"))
     return made
+
+
+def _kept(results: Path, rows: list[dict], task: str, seed: int, presets: Sequence[str]) -> dict[str, dict]:
+    """The kept analyses of ``task``'s cells of one training ``seed`` at the recipe's resolution, preset ->
+    arrays, in ``presets``' order; presets with no kept analysis are left out."""
+    import numpy as np
+
+    kept = {}
+    for preset in presets:
+        r = next((r for r in rows if (r["task"], r["seed"], r["preset"], r["tier"]) == (task, seed, preset,
+                  "secondary" if preset in SECONDARY else "primary")), None)
+        if r is not None and analysis_file(results, _cell(r)).exists():
+            with np.load(analysis_file(results, _cell(r))) as z:
+                kept[preset] = {k: z[k] for k in z.files}
+    return kept
+
+
+def _secondary_figures(rows: list[dict], results: Path, study: str, fig_dir: Path) -> list[Path]:
+    """Fig. 3 for the ablation rows: Grad-CAM and LayerCAM of every Table III row kept for the lowest training
+    seed that has a secondary cell, per task (``<method>_<task>_secondary_<study>.png``), so the secondary
+    cells' maps sit beside each other and beside the primary rows of the same seed where those were kept."""
+    made = []
+    for task in TASKS:
+        seeds = sorted({r["seed"] for r in rows if r["task"] == task and r["tier"] == "secondary"})
+        kept = _kept(results, rows, task, seeds[0], ROWS) if seeds else {}
+        if not any(p in SECONDARY for p in kept):
+            continue
+        made += _cam_panels(task, seeds[0], _one_frame(task, seeds[0], kept), fig_dir, f"{task}_secondary_{study}")
+    return made
+
+
+def _one_frame(task: str, seed: int, kept: dict[str, dict]) -> dict[str, dict]:
+    """``kept`` (preset -> analysis arrays of one training seed), checked to show one frame."""
+    import numpy as np
+
+    frames = [v["frame"] for v in kept.values()]
+    if not all(np.array_equal(f, frames[0]) for f in frames):
+        raise ValueError(f"{task}: the kept analyses of training seed {seed} show different frames "
+                         f"({', '.join(str(v['episode']) for v in kept.values())}); expected one")
+    return kept
+
+
+def _cam_panels(task: str, seed: int, kept: dict[str, dict], fig_dir: Path, stem: str) -> list[Path]:
+    """One Grad-CAM and one LayerCAM panel (``<method>_<stem>.png``) of the rows in ``kept``, in its order."""
+    import numpy as np
+
+    from fewt_policy.analysis.gradcam import cam_panel
+
+    first = next(iter(kept.values()))
+    return [cam_panel(first["frame"], [(p.upper(), v[method].astype(np.float32)) for p, v in kept.items()],
+                      fig_dir / f"{method}_{stem}.png", method=method,
+                      title=f"{method} of the first action, {task}, {first['episode']} frame 0, training seed {seed}")
+            for method in CAM_METHODS]
 
 
 def _checkpoint_step(run_dir: Path) -> int | None:

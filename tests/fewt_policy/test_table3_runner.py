@@ -335,6 +335,40 @@ def test_fig3_shows_the_rows_kept_for_one_seed_and_refuses_mismatched_frames(tmp
         table3._analysis_figures("insertion", rows, tmp_path, "s", tmp_path / "figs")
 
 
+def test_fig3_of_the_ablation_rows_shows_every_row_kept_for_the_secondary_seed(tmp_path):
+    # The secondary panel: every Table III row kept for the lowest seed with a secondary cell, in the table's
+    # order, primary rows of that seed included and other seeds and resolutions left out; none for a task
+    # without a secondary cell; one seed's analyses on different frames are an error here too.
+    import numpy as np
+    from matplotlib.image import imread
+
+    table3 = _table3()
+    rng = np.random.default_rng(1)
+    frame = rng.integers(0, 256, (12, 16, 3), dtype=np.uint8)
+
+    def keep(preset, seed, tier, frame=frame):
+        cell = table3.Cell("insertion", frame.shape[:2], preset, seed, tier)
+        np.savez_compressed(table3.analysis_file(tmp_path, cell), episode=np.array("episode_3.hdf5"), frame=frame,
+                            **{m: rng.random((12, 16)).astype(np.float16) for m in table3.CAM_METHODS})
+        return table3.asdict(cell)
+
+    rows = [keep("ts_dwt_act", 0, "secondary"), keep("act", 1, "primary")]
+    assert table3._secondary_figures(rows[1:], tmp_path, "s", tmp_path / "figs") == []  # no secondary cell
+    made = table3._secondary_figures(rows, tmp_path, "s", tmp_path / "figs")
+    assert [p.name for p in made] == ["gradcam_insertion_secondary_s.png", "layercam_insertion_secondary_s.png"]
+    one = imread(made[0]).shape[1]  # frame + 1 map: seed 1's ACT is not shown beside seed 0's cell
+    big = frame.repeat(2, 0).repeat(2, 1)  # a 240x320-tier cell of the same seed: another resolution, not shown
+    rows += [keep("ema_act", 0, "secondary"), keep("fewt", 0, "primary"), keep("fewt", 0, "resolution", frame=big)]
+    made = table3._secondary_figures(rows, tmp_path, "s", tmp_path / "figs")
+    three = imread(made[0]).shape[1]
+    assert three > one
+    assert list(table3._kept(tmp_path, rows, "insertion", 0, table3.ROWS)) == ["ema_act", "ts_dwt_act", "fewt"]
+
+    rows.append(keep("ema_ts_dwt_act", 0, "secondary", frame=255 - frame))
+    with pytest.raises(ValueError, match="training seed 0 show different frames"):
+        table3._secondary_figures(rows, tmp_path, "s", tmp_path / "figs")
+
+
 def test_the_per_cell_table_says_where_each_cell_trained():
     t3 = _table3()
     base = dict(tier="secondary", task="transfer_cube", image_size=[120, 160], preset="ema_act", seed=0, step=12000,
