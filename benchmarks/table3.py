@@ -91,7 +91,7 @@ STEP_COST = {RESOLUTION_CHECK: 1.85}
 EVAL_SEED = 10_000
 ANALYSIS = ".analysis.npz"  # a cell's Fig. 3 / Fig. 7 inputs (save_analysis), beside its result JSON
 CAM_METHODS = ("gradcam", "layercam")
-SHARD_PARENT = "TABLE3_RUNNER_PID"  # set for each --jobs shard: the runner it dies with (_die_with_parent)
+SHARD_PARENT = "TABLE3_RUNNER_PID"  # set for each --jobs shard: the runner it dies with (die_with_parent)
 # At 120x160 (top camera, docs/figures/table3/first_frames_120x160.png) the cube is 4x4 px, the
 # peg 12x1-2 px and the socket 12x4 px: both are as visible as the cube, so Insertion uses the
 # recipe's resolution too. Its last stage needs the peg within the socket's 8 mm clearance, under
@@ -658,19 +658,6 @@ def plan(cells: list[Cell], todo: list[Cell], rows: list[dict], runs: Path, step
     return "\n".join(lines)
 
 
-def _die_with_parent(parent: int) -> None:
-    """In a shard: get SIGTERM when the runner ``parent`` dies, even by SIGKILL (Linux only; elsewhere
-    only the runner's own clean-up stops its shards)."""
-    import ctypes
-    import signal
-
-    if not sys.platform.startswith("linux"):
-        return
-    ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # 1: PR_SET_PDEATHSIG
-    if os.getppid() != parent:  # it died before the request was made
-        raise SystemExit(f"table3 shard: the runner (pid {parent}) is gone; stopping")
-
-
 def run_shards(todo: list[Cell], args, argv: list[str], log_dir: Path) -> None:
     """Run ``todo`` in ``args.jobs`` processes of one torch thread each (cells dealt out in turn).
 
@@ -781,7 +768,9 @@ def main(argv: list[str] | None = None) -> None:
         todo = [c for c in todo if not import_if_gone(c, args, study, results / f"{c.name}.json")]
     if args.shard is not None:
         if SHARD_PARENT in os.environ:
-            _die_with_parent(int(os.environ[SHARD_PARENT]))
+            from sim_tasks.worker_pool import die_with_parent
+
+            die_with_parent(int(os.environ[SHARD_PARENT]))
         index, count = map(int, args.shard.split("/"))
         todo = todo[index::count]
     if not args.report_only and args.jobs > 1 and len(todo) > 1:

@@ -14,7 +14,6 @@ import math
 import os
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -211,11 +210,10 @@ def _rollouts(cfg: EvalConfig, seeds: list[int], films: set[int], log: _RolloutL
                 log.add(ep)
                 bar.update(1)
         else:
-            import multiprocessing as mp
+            from sim_tasks.worker_pool import worker_pool
 
             inference = (cfg.temporal_ensemble_coeff, cfg.n_action_steps)
-            with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                     initargs=(cfg.ckpt, inference, threads)) as pool:
+            with worker_pool(cfg.workers, _init_worker, (cfg.ckpt, inference, threads)) as pool:
                 for ep in pool.map(_run, [cfg.task] * len(todo), todo, [s in films for s in todo]):
                     fresh[ep["seed"]] = ep
                     log.add(ep)

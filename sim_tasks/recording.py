@@ -15,7 +15,6 @@ import os
 import time
 from collections import deque
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,6 +22,7 @@ import numpy as np
 
 from .atomic import atomic_write
 from .episode_io import DatasetError, episode_path, read_episode, read_episode_info, write_episode
+from .worker_pool import worker_pool
 
 logger = logging.getLogger(__name__)
 
@@ -201,11 +201,9 @@ def _run_serial(job, seeds, missing: list[int], collect) -> None:
 
 
 def _run_parallel(job, seeds, missing: list[int], collect, workers: int) -> None:
-    import multiprocessing as mp
-
     # A sliding window of seeds in flight, consumed in seed order, so the result does not depend on
     # the number of workers and no seed past the last one needed is scripted.
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+    with worker_pool(workers) as pool:
         pending: deque = deque()
 
         def submit() -> None:

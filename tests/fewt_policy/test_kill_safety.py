@@ -169,3 +169,57 @@ def test_killed_evaluation_resumes_with_identical_results(tmp_path):
     _run(*args, "--out", str(tmp_path / "part.json"))
     full, part = (json.loads((tmp_path / n).read_text()) for n in ("full.json", "part.json"))
     assert part["per_episode"] == full["per_episode"] and part["success_rate"] == full["success_rate"]
+
+
+def _children(pid: int) -> list[int]:
+    """The live processes whose parent is ``pid`` (from /proc)."""
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # a process that ended meanwhile
+            continue
+        if int(fields[1]) == pid and fields[0] not in ("Z", "X"):
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+def _gone(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except FileNotFoundError:
+        return True
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc; workers die with their parent on Linux")
+@pytest.mark.parametrize("command", ["record", "eval"])
+def test_a_killed_parallel_run_leaves_no_worker_behind(tmp_path, command):
+    # A plain process pool's workers outlive a SIGKILLed parent, waiting on their queue for good (two recording
+    # workers were found so, an hour after the Table III runner got SIGTERM mid-recording).
+    pytest.importorskip("mujoco")
+    from fewt_policy import FEWTPolicy, make_config
+    from fewt_policy.checkpoint import save_checkpoint
+
+    if command == "record":
+        args = ["record", "--task", "transfer_cube", "--episodes", "6", "--out", str(tmp_path / "rec"),
+                "--size", "48x64", "--workers", "2"]
+    else:
+        ckpt = tmp_path / "p.safetensors"
+        save_checkpoint(ckpt, FEWTPolicy(make_config("act", **{**TINY, "image_size": (48, 64)})), step=0)
+        args = ["eval", "--ckpt", str(ckpt), "--task", "transfer_cube", "--episodes", "6", "--workers", "2",
+                "--out", str(tmp_path / "eval.json")]
+    proc = _start(*args)
+    deadline = time.monotonic() + 240
+    workers: list[int] = []
+    while len(workers) < 2:  # both workers started (a resource tracker may be a child too)
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()[-3000:]
+        time.sleep(0.2)
+        workers = [p for p in _children(proc.pid) if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()]
+    time.sleep(3)  # into their first task
+    left = _children(proc.pid)
+    proc.kill()
+    proc.wait()
+    deadline = time.monotonic() + 60
+    while not all(_gone(p) for p in left) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert [p for p in left if not _gone(p)] == [], f"{command}: processes left after SIGKILL to their parent"
