@@ -45,7 +45,8 @@ so the grid takes about 16 hours that way (24 h x 4.0-4.25 / 6.1).
 
 Those are AMX numbers. On a CPU without native bf16 (2026-12-16/17: an AVX2-only AMD EPYC) the
 recipe trains in fp32; each result records ``bf16``, ``cpu_capability``, ``torch_threads`` and
-``jobs``. The recipe's step on random inputs takes 0.33-0.35 s there with two threads
+``jobs``, and ``train_segments``: what each training process trained (steps, seconds, threads, CPU),
+for a cell resumed on another machine or with another ``--jobs``. The recipe's step on random inputs takes 0.33-0.35 s there with two threads
 (docs/benchmarks.md), but a study cell, with its data loading, validation and checkpoints, ran
 alone at 1.85-2.05 steps/s on average (TransferCube ``fewt`` and ``act``, seed 1: about 100 minutes for 12k
 steps, plus 4 minutes of rollouts). Two one-thread cells side by side (``--jobs 2``) ran at
@@ -303,6 +304,7 @@ def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
         "bf16": ckpt["train_config"].get("bf16"), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "torch_threads": train_threads,  # 1: trained beside another cell (--jobs 2)
         "jobs": int(args.shard.split("/")[1]) if args.shard else 1,  # cells trained at once (cell_jobs)
+        "train_segments": ckpt.get("train_segments"),  # each training process: its steps, threads, CPU (trained_on)
         "alpha": _alpha(run_dir), "policy_config": ckpt["config"], "commit": git_commit(),
         "trained_by": "benchmarks/cpu_recipe.py" if reused else "benchmarks/table3.py",
     }
@@ -384,16 +386,37 @@ def table3(rows: list[dict], image_sizes: dict[str, tuple[int, int]]) -> str:
 
 def trained_on(row: dict) -> str:
     """Where and how a cell trained, from what its result records: CPU capability, precision, and how
-    many cells trained at once (``?`` for what a result does not say)."""
-    precision = {True: "bf16", False: "fp32"}.get(row.get("bf16"), "?")
-    if "jobs" in row or "torch_threads" in row:
-        at_once = "alone" if cell_jobs(row) == 1 else f"{cell_jobs(row)} at once"
-    else:
-        at_once = "?"
-    where = f"{row.get('cpu_capability') or '?'} {precision}, {at_once}"
-    if where == "? ?, ?":
+    many cells trained at once (``?`` for what a result does not say). A cell whose training processes
+    differed in these (``train_segments``: resumed on another machine, or with ``--jobs`` changed) says
+    each in turn, with the step it reached: ``AVX2 fp32, 2 at once to step 957; AVX2 fp32, alone``."""
+    where = _how(row)
+    parts = _segment_parts(row.get("train_segments") or [])
+    if len(parts) > 1:
+        where = "; ".join(f"{how} to step {to}" for how, to in parts[:-1]) + f"; {parts[-1][0]}"
+    elif where == "? ?, ?":
         where = "not recorded"
     return where if row.get("trained_by") == "benchmarks/table3.py" else f"{where} ({Path(row['trained_by']).name})"
+
+
+def _how(row: dict) -> str:
+    """``AVX2 fp32, alone``: the CPU capability, precision and cells at once that ``row`` records."""
+    at_once = "?"
+    if "jobs" in row or "torch_threads" in row:
+        at_once = "alone" if cell_jobs(row) == 1 else f"{cell_jobs(row)} at once"
+    return f"{row.get('cpu_capability') or '?'} {({True: 'bf16', False: 'fp32'}.get(row.get('bf16'), '?'))}, {at_once}"
+
+
+def _segment_parts(segments: list[dict]) -> list[tuple[str, int]]:
+    """The training processes of a cell (fewt_policy.train's ``train_segments``), consecutive ones trained
+    alike merged: (how, the step reached). One thread means a ``--jobs`` shard, as in :func:`cell_jobs`."""
+    parts: list[tuple[str, int]] = []
+    for seg in segments:
+        how = "not recorded" if _how(seg) == "? ?, ?" else _how(seg)
+        if parts and parts[-1][0] == how:
+            parts[-1] = (how, int(seg["to_step"]))
+        else:
+            parts.append((how, int(seg["to_step"])))
+    return parts
 
 
 def per_cell_table(rows: list[dict]) -> str:

@@ -427,6 +427,16 @@ def _leave_stop_signals_to_the_trainer(worker_id: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _earlier_segments(ckpt: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The ``train_segments`` of a checkpoint; one written before they were recorded gets a single segment
+    with its steps and seconds and nothing about where it trained."""
+    if "train_segments" in ckpt:
+        return [dict(s) for s in ckpt["train_segments"]]
+    if not ckpt["step"]:
+        return []
+    return [{"from_step": 0, "to_step": int(ckpt["step"]), "seconds": ckpt.get("train_seconds")}]
+
+
 def _device(cfg: TrainConfig, local_rank: int) -> torch.device:
     if cfg.device == "auto":
         return torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
@@ -485,12 +495,13 @@ class _Trainer:
         self.policy = FEWTPolicy(self.pcfg, stats=compute_norm_stats(self.train_files, self.pcfg.use_imu))
         self.policy.to(self.device)
         self.optimizer = self.policy.make_optimizer()
-        self.step, self.best_val, self.seconds_before = 0, math.inf, 0.0
+        self.step, self.best_val, self.seconds_before, self.segments_before = 0, math.inf, 0.0, []
         if ckpt is not None:
             self.policy.load_state_dict(ckpt["model"])
             self.optimizer.load_state_dict(ckpt["optimizer"])
             self.step, self.best_val = ckpt["step"], ckpt.get("best_val", math.inf)
             self.seconds_before = ckpt.get("train_seconds", 0.0)
+            self.segments_before = _earlier_segments(ckpt)
             _set_rng_state(ckpt["rng"])
             logger.info("resumed %s at step %d", self.resume_path, self.step)
         self.start_step = self.step
@@ -528,7 +539,18 @@ class _Trainer:
     def resume_state(self) -> dict[str, Any]:
         """What every checkpoint carries so that a run can go on from it."""
         return dict(step=self.step, optimizer=self.optimizer.state_dict(), rng=_rng_state(), best_val=self.best_val,
-                    train_config=dataclasses.asdict(self.cfg), train_seconds=self.seconds())
+                    train_config=dataclasses.asdict(self.cfg), train_seconds=self.seconds(),
+                    train_segments=self.segments())
+
+    def segments(self) -> list[dict[str, Any]]:
+        """Which steps each process trained and how (``train_segments``): the earlier processes' from the
+        checkpoint resumed, then this one's, so a run resumed elsewhere or with other threads says so."""
+        if self.step == self.start_step:
+            return list(self.segments_before)
+        here = {"from_step": self.start_step, "to_step": self.step, "seconds": time.perf_counter() - self.t0,
+                "device": self.device.type, "world": self.world, "torch_threads": torch.get_num_threads(),
+                "cpu_capability": torch.backends.cpu.get_cpu_capability(), "bf16": bool(self.cfg.bf16)}
+        return [*self.segments_before, here]
 
     def seconds(self) -> float:
         return self.seconds_before + time.perf_counter() - self.t0
@@ -644,7 +666,8 @@ class _Trainer:
         if self.world > 1:
             dist.barrier()
         return {"step": self.step, "best_val": self.best_val, "last": str(self.last_path), "best": str(self.best_path),
-                "train_seconds": self.seconds(), "train_episodes": len(self.train_files),
+                "train_seconds": self.seconds(), "train_segments": self.segments(),
+                "train_episodes": len(self.train_files),
                 "val_episodes": len(self.val_files)}
 
 

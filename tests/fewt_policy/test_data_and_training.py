@@ -4,6 +4,7 @@ import csv
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 
@@ -11,6 +12,7 @@ import h5py
 import numpy as np
 import pytest
 import torch
+from safetensors import safe_open
 
 from fewt_policy.checkpoint import peek_checkpoint
 from fewt_policy.dataset import (
@@ -205,6 +207,42 @@ def test_resume_continues_exactly(tiny_data, tmp_path):
         torch.testing.assert_close(a["model"][k], b["model"][k])
 
 
+def test_checkpoints_say_which_steps_each_process_trained_and_how(tiny_data, tmp_path):
+    def steps(segments):
+        return [(s["from_step"], s["to_step"], s.get("torch_threads")) for s in segments]
+
+    run, threads = tmp_path / "run", torch.get_num_threads()
+    first = train(_train_cfg(tiny_data, run, steps=3))
+    (tmp_path / "old").mkdir()
+    shutil.copy(run / "last.safetensors", tmp_path / "at3.safetensors")
+    torch.set_num_threads(threads + 1)  # the run goes on with another thread count, as a --jobs change does
+    try:
+        summary = train(_train_cfg(tiny_data, run, steps=6, resume=True))
+    finally:
+        torch.set_num_threads(threads)
+    segments = load_checkpoint(run / "last.safetensors")["train_segments"]
+    assert steps(segments) == steps(summary["train_segments"]) == [(0, 3, threads), (3, 6, threads + 1)]
+    assert steps(first["train_segments"]) == steps(segments[:1])
+    assert {s["device"] for s in segments} == {"cpu"} and {s["world"] for s in segments} == {1}
+    assert {s["cpu_capability"] for s in segments} == {torch.backends.cpu.get_cpu_capability()}
+    assert {s["bf16"] for s in segments} == {False}
+    assert sum(s["seconds"] for s in segments) == pytest.approx(summary["train_seconds"], rel=0.05)
+    train(_train_cfg(tiny_data, run, steps=6, resume=True))  # nothing left to train: no empty segment
+    assert steps(load_checkpoint(run / "last.safetensors")["train_segments"]) == steps(segments)
+
+    # a checkpoint written before segments were recorded: its steps are one segment that says no more
+    at3 = tmp_path / "at3.safetensors"
+    with safe_open(str(at3), framework="pt") as f:
+        state = json.loads(f.metadata()["state"])
+    state["__dict__"] = [kv for kv in state["__dict__"] if kv[0] != "train_segments"]
+    old = _rewrite(at3, tmp_path / "old" / "last.safetensors", state=state)
+    assert "train_segments" not in load_checkpoint(old)
+    train(_train_cfg(tiny_data, old.parent, steps=5, resume=True))
+    before, after = load_checkpoint(old)["train_segments"]
+    assert before == {"from_step": 0, "to_step": 3, "seconds": load_checkpoint(at3)["train_seconds"]}
+    assert (after["from_step"], after["to_step"], after["torch_threads"]) == (3, 5, threads)
+
+
 def test_a_run_stopped_early_in_a_longer_schedule_is_that_runs_checkpoint(tiny_data, tmp_path):
     # the quickstart trains as many steps of the recipe's schedule as its budget allows
     cosine = dict(TINY, dropout=0.1, lr_schedule="cosine", lr_warmup_steps=1)
@@ -249,7 +287,6 @@ def test_seeded_runs_repeat_and_checkpoint_round_trip(tiny_data, tmp_path):
 
 def _rewrite(src, dst, **meta):
     """Copy a checkpoint with some metadata entries replaced (JSON-encoded when not a string)."""
-    from safetensors import safe_open
     from safetensors.torch import save_file
 
     with safe_open(str(src), framework="pt") as f:

@@ -73,6 +73,8 @@ def test_tiny_grid_writes_results_and_resumes(tmp_path):
         assert all(a >= b for a, b in zip(counts, counts[1:])) and counts[-1] == r["successes"]
         assert r["commit"] and r["train_seconds"] > 0 and r["policy_config"]["image_size"] == [120, 160]
         assert r["bf16"] is native_bf16("cpu")  # the recipe's precision as this CPU ran it
+        # a --jobs 2 shard: one process trained all 3 steps with one thread
+        assert [(s["from_step"], s["to_step"], s["torch_threads"]) for s in r["train_segments"]] == [(0, 3, 1)]
     fewt = json.loads(files[1].read_text())
     assert fewt["alpha"] and all(len(v) >= 1 for v in fewt["alpha"].values())  # FE-EMA's alpha was logged
     assert json.loads(files[0].read_text())["alpha"] == {}  # ACT has no FE-EMA
@@ -377,9 +379,21 @@ def test_the_per_cell_table_says_where_each_cell_trained():
     rows = [{**base, "train_seconds": 7800, "eval_seconds": 258, "cpu_capability": "AVX2", "bf16": False, "jobs": 1},
             {**base, "seed": 1, "train_seconds": 5400, "cpu_capability": "AVX512", "bf16": True, "torch_threads": 1},
             {**base, "seed": 2, "trained_by": "benchmarks/cpu_recipe.py"}]
+    # trained over three processes: two shards of --jobs 2, then alone; then four alike, which say it once
+    shard = dict(torch_threads=1, cpu_capability="AVX2", bf16=False)
+    segments = [dict(shard, from_step=0, to_step=500), dict(shard, from_step=500, to_step=957),
+                dict(shard, from_step=957, to_step=12000, torch_threads=2)]
+    rows += [{**rows[0], "seed": 3, "train_segments": segments},
+             {**rows[0], "seed": 4, "train_segments": [{**segments[-1], "from_step": 0}] * 2},
+             {**rows[0], "seed": 5, "train_segments": [{"from_step": 0, "to_step": 300, "seconds": 100.0},
+                                                       segments[-1]]}]
     lines = t3.per_cell_table(rows).splitlines()
     assert "| train min | rollout min | trained on |" in lines[0]
     # minutes from seconds; one thread and no `jobs` recorded: a --jobs 2 shard; nothing recorded: said so
     assert "| 130 | 4 | AVX2 fp32, alone |" in lines[2]
     assert "| 90 | ? | AVX512 bf16, 2 at once |" in lines[3]
     assert "| ? | ? | not recorded (cpu_recipe.py) |" in lines[4]
+    assert "| 130 | 4 | AVX2 fp32, 2 at once to step 957; AVX2 fp32, alone |" in lines[5]
+    assert "| 130 | 4 | AVX2 fp32, alone |" in lines[6]
+    # a checkpoint from before segments were recorded says nothing of its first steps
+    assert "| 130 | 4 | not recorded to step 300; AVX2 fp32, alone |" in lines[7]
