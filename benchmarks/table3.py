@@ -45,9 +45,10 @@ so the grid takes about 16 hours that way (24 h x 4.0-4.25 / 6.1).
 
 Those are AMX numbers. On a CPU without native bf16 (2026-12-16/17: an AVX2-only AMD EPYC) the
 recipe trains in fp32; each result records ``bf16``, ``cpu_capability``, ``torch_threads`` and
-``jobs``, and ``train_segments``: what each training process trained (steps, seconds, threads, CPU),
-for a cell resumed on another machine or with another ``--jobs``. The recipe's step on random inputs takes 0.33-0.35 s there with two threads
-(docs/benchmarks.md), but a study cell, with its data loading, validation and checkpoints, ran
+``jobs``, ``train_segments`` (what each training process trained: steps, seconds, threads, CPU;
+for a cell resumed on another machine or with another ``--jobs``) and ``episode_stages`` (the last
+stage of each rollout, by seed). The recipe's step on random inputs takes 0.33-0.35 s there with
+two threads (docs/benchmarks.md), but a study cell, with its data loading, validation and checkpoints, ran
 alone at 1.85-2.05 steps/s on average (TransferCube ``fewt`` and ``act``, seed 1: about 100 minutes for 12k
 steps, plus 4 minutes of rollouts). Two one-thread cells side by side (``--jobs 2``) ran at
 1.4-1.7 steps/s each (Insertion seed 0; TransferCube seed 1), 2.8-3.4 together: 1.4-1.7x the cells
@@ -299,6 +300,7 @@ def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
         "stage_counts": {k: round(v * n) for k, v in r["stage_success_rates"].items()},
         "successes": round(r["success_rate"] * n), "success_rate": r["success_rate"],
         "success_ci95": r["success_ci95"], "eval_seconds": r["seconds"],
+        "episode_stages": episode_stages(r["per_episode"], r["seeds"]),  # per rollout seed: paired comparisons
         "inference": inference,
         # the recipe's bf16 autocast holds only where the CPU has it natively (fewt_policy.train.native_bf16)
         "bf16": ckpt["train_config"].get("bf16"), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
@@ -506,6 +508,37 @@ def save_analysis(run_dir: Path, out: Path) -> Path:
             np.savez_compressed(f, **arrays)
 
     return atomic_write(out, write)
+
+
+def episode_stages(per_episode: list[dict], seeds: Sequence[int]) -> list[int]:
+    """The last stage each rollout reached (0: none, ``len(stage_names)``: success), in the order of
+    ``seeds``: every row is rolled out on the same seeds, so two rows can be compared rollout by rollout."""
+    by_seed = {int(e["seed"]): int(e["max_stage"]) for e in per_episode}
+    return [by_seed[int(s)] for s in seeds]
+
+
+def fill_episode_stages(rows: list[dict], runs: Path, results: Path) -> list[Path]:
+    """Give ``episode_stages`` to finished cells written without it whose evaluation file
+    (``eval_<study>.json`` in the run folder) is still in ``runs``; a file whose seeds or stage counts
+    are not the result's is left alone, with a warning. Returns the result files rewritten."""
+    made = []
+    for r in rows:
+        cell = _cell(r)
+        path = runs / r["study"] / cell.name / f"eval_{r['study']}.json"
+        if "episode_stages" in r or not path.is_file():
+            continue
+        ev = json.loads(path.read_text())
+        seeds = list(range(r["eval_seeds"][0], r["eval_seeds"][1] + 1))
+        stages = episode_stages(ev["per_episode"], seeds) if ev.get("seeds") == seeds else None
+        counts = stages and {k: sum(s > i for s in stages) for i, k in enumerate(r["stage_names"])}
+        if counts != r["stage_counts"] or len(seeds) != r["episodes"]:
+            logger.warning("%s: %s does not match the result (seeds %s, stage counts %s); left without "
+                           "episode_stages", cell.name, path, ev.get("seeds", "?"), counts)
+            continue
+        r["episode_stages"] = stages
+        write_json(results / f"{cell.name}.json", r)
+        made.append(results / f"{cell.name}.json")
+    return made
 
 
 def fill_analyses(rows: list[dict], runs: Path, results: Path) -> list[Path]:
@@ -807,6 +840,12 @@ def main(argv: list[str] | None = None) -> None:
     if args.shard is not None:
         return  # the parent writes the report
     rows = load_results(results)
+    filled = fill_episode_stages(rows, Path(args.runs), results)
+    if filled:
+        logger.info("per-rollout stages added from the evaluation files to %s", ", ".join(p.name for p in filled))
+        if args.commit:
+            commit_result(filled, f"table3: per-rollout stages of {len(filled)} finished cell(s), from their "
+                          "evaluation files", Path(args.runs) / ".commit.lock")
     sizes = {t: tuple(TASK_IMAGE_SIZE[t] or recipe_size()) for t in TASKS}
     report = (f"# Table III at CPU scale (study {study})\n\nOurs (% with 95% Wilson interval, pooled over "
               f"training seeds) / the paper's %; seeds per task in the last column.\n\n{table3(rows, sizes)}\n\n"

@@ -73,6 +73,9 @@ def test_tiny_grid_writes_results_and_resumes(tmp_path):
         assert all(a >= b for a, b in zip(counts, counts[1:])) and counts[-1] == r["successes"]
         assert r["commit"] and r["train_seconds"] > 0 and r["policy_config"]["image_size"] == [120, 160]
         assert r["bf16"] is native_bf16("cpu")  # the recipe's precision as this CPU ran it
+        # the rollout's last stage, which the counts agree with
+        assert len(r["episode_stages"]) == 1 and 0 <= r["episode_stages"][0] <= len(counts)
+        assert counts == [int(r["episode_stages"][0] > i) for i in range(len(counts))]
         # a --jobs 2 shard: one process trained all 3 steps with one thread
         assert [(s["from_step"], s["to_step"], s["torch_threads"]) for s in r["train_segments"]] == [(0, 3, 1)]
     fewt = json.loads(files[1].read_text())
@@ -397,3 +400,33 @@ def test_the_per_cell_table_says_where_each_cell_trained():
     assert "| 130 | 4 | AVX2 fp32, alone |" in lines[6]
     # a checkpoint from before segments were recorded says nothing of its first steps
     assert "| 130 | 4 | not recorded to step 300; AVX2 fp32, alone |" in lines[7]
+
+
+def test_results_written_before_per_rollout_stages_get_them_from_their_evaluation_file(tmp_path, caplog):
+    t3 = _table3()
+    results, runs = tmp_path / "results", tmp_path / "runs"
+    results.mkdir()
+    names = ["touched", "lifted", "transfer attempted", "transferred"]
+    stages = [4, 0, 2, 4, 1]  # seeds 10000-10004
+    counts = {k: sum(s > i for s in stages) for i, k in enumerate(names)}
+    base = dict(tier="secondary", task="transfer_cube", image_size=[120, 160], preset="ema_act", study="s",
+                stage_names=names, stage_counts=counts, successes=2, episodes=5, eval_seeds=[10_000, 10_004])
+    rows = [{**base, "seed": 0}, {**base, "seed": 1}, {**base, "seed": 2}, {**base, "seed": 3, "episode_stages": [1]}]
+    per_episode = [{"seed": 10_000 + i, "max_stage": st} for i, st in enumerate(stages)]
+    for row, episodes in zip(rows, [per_episode[::-1], [{**e, "max_stage": 4} for e in per_episode], None,
+                                    per_episode]):
+        cell = t3._cell(row)
+        (results / f"{cell.name}.json").write_text(json.dumps(row))
+        if episodes is not None:
+            (runs / "s" / cell.name).mkdir(parents=True)
+            seeds = [10_000 + i for i in range(5)]
+            (runs / "s" / cell.name / "eval_s.json").write_text(json.dumps({"seeds": seeds, "per_episode": episodes}))
+    with caplog.at_level("WARNING", logger="table3"):
+        filled = t3.fill_episode_stages(t3.load_results(results), runs, results)
+    # seed 0: listed in any order, put in seed order; seed 1's file disagrees with its counts; seed 2 has
+    # none; seed 3 already had its stages
+    assert [p.name for p in filled] == [f"{t3._cell(rows[0]).name}.json"]
+    assert json.loads(filled[0].read_text())["episode_stages"] == stages
+    assert "seed1" in caplog.text and "does not match the result" in caplog.text
+    kept = {r["seed"]: r.get("episode_stages") for r in t3.load_results(results)}
+    assert kept == {0: stages, 1: None, 2: None, 3: [1]}
