@@ -434,6 +434,43 @@ def per_cell_table(rows: list[dict]) -> str:
                   "successes", "success % (95% CI)", "per-stage counts"], out)
 
 
+def mcnemar_exact(only_a: int, only_b: int) -> float:
+    """Two-sided exact McNemar p-value: of the rollouts where two rows differ, the chance under "neither
+    is better" (each such rollout a fair coin) of a split at least as uneven as ``only_a`` : ``only_b``."""
+    from math import comb
+
+    n = only_a + only_b
+    if n == 0:
+        return 1.0
+    return min(1.0, 2 * sum(comb(n, i) for i in range(min(only_a, only_b) + 1)) / 2**n)
+
+
+def paired_table(rows: list[dict]) -> str:
+    """Rows trained with the same seed on the same task and resolution, compared rollout by rollout on
+    their shared rollout seeds (``episode_stages``): final-stage successes of each alone, of both, and
+    the exact McNemar p-value. Empty when no two such cells record their rollouts."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        if r.get("episode_stages") is not None:
+            groups.setdefault((r["task"], tuple(r["image_size"]), r["seed"], tuple(r["eval_seeds"])), []).append(r)
+    out = []
+    for (task, size, seed, _), group in sorted(groups.items()):
+        group = sorted(group, key=lambda r: ROWS.index(r["preset"]))
+        for i, a in enumerate(group):
+            for b in group[i + 1:]:
+                last = len(a["stage_names"])
+                sa, sb = ([s == last for s in r["episode_stages"]] for r in (a, b))
+                only_a = sum(x and not y for x, y in zip(sa, sb))
+                only_b = sum(y and not x for x, y in zip(sa, sb))
+                out.append([task, "x".join(map(str, size)), str(seed), f"`{a['preset']}` vs `{b['preset']}`",
+                            str(len(sa)), str(sum(x and y for x, y in zip(sa, sb))), str(only_a), str(only_b),
+                            f"{mcnemar_exact(only_a, only_b):.3g}"])
+    if not out:
+        return ""
+    return table(["task", "image", "seed", "A vs B", "rollouts", "both succeed", "A only", "B only",
+                  "McNemar p (exact)"], out)
+
+
 def _cell(row: dict) -> Cell:
     return Cell(row["task"], tuple(row["image_size"]), row["preset"], row["seed"], row["tier"])
 
@@ -850,6 +887,9 @@ def main(argv: list[str] | None = None) -> None:
     report = (f"# Table III at CPU scale (study {study})\n\nOurs (% with 95% Wilson interval, pooled over "
               f"training seeds) / the paper's %; seeds per task in the last column.\n\n{table3(rows, sizes)}\n\n"
               f"## Every cell\n\n{per_cell_table(rows)}\n")
+    if paired := paired_table(rows):
+        report += ("\n## Rollout by rollout\n\nCells of one training seed, task and resolution on the same "
+                   f"rollout seeds: final-stage successes of each alone and of both.\n\n{paired}\n")
     if rows:
         from sim_tasks.atomic import atomic_write_text
 

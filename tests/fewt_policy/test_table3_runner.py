@@ -83,6 +83,7 @@ def test_tiny_grid_writes_results_and_resumes(tmp_path):
     assert json.loads(files[0].read_text())["alpha"] == {}  # ACT has no FE-EMA
     report = (study / "table3.md").read_text()
     assert "`act`" in report and "`fewt`" in report and "/ 86" in report  # beside the paper's ACT 86%
+    assert "## Rollout by rollout" in report and "| transfer_cube | 120x160 | 0 | `act` vs `fewt` | 1 |" in report
     figs = {p.name.split("_")[0] for p in (tmp_path / "figures").iterdir()}
     assert {"alpha", "success", "gradcam", "layercam", "tsdwt"} <= figs
     _check_analyses(study, tmp_path / "data")
@@ -430,3 +431,25 @@ def test_results_written_before_per_rollout_stages_get_them_from_their_evaluatio
     assert "seed1" in caplog.text and "does not match the result" in caplog.text
     kept = {r["seed"]: r.get("episode_stages") for r in t3.load_results(results)}
     assert kept == {0: stages, 1: None, 2: None, 3: [1]}
+
+
+def test_rows_of_one_seed_are_compared_rollout_by_rollout():
+    t3 = _table3()
+    # closed forms: all 5 differing rollouts one way: 2 / 2**5; a 1 : 9 split: 2 * (1 + 10) / 2**10
+    assert t3.mcnemar_exact(0, 5) == 2 / 32 and t3.mcnemar_exact(9, 1) == pytest.approx(22 / 1024)
+    assert t3.mcnemar_exact(0, 0) == 1.0 and t3.mcnemar_exact(3, 3) == 1.0
+    from scipy.stats import binomtest  # grad-cam's dependency: an independent exact binomial test
+
+    for a, b in [(2, 7), (11, 4), (0, 13), (6, 5)]:
+        assert t3.mcnemar_exact(a, b) == pytest.approx(binomtest(a, a + b, 0.5).pvalue)
+    base = dict(task="insertion", image_size=[120, 160], seed=0, eval_seeds=[10_000, 10_005],
+                stage_names=["grasp", "lifted", "contact", "insert"])
+    rows = [{**base, "preset": "fewt", "episode_stages": [4, 4, 4, 0, 3, 4]},
+            {**base, "preset": "act", "episode_stages": [4, 3, 0, 4, 3, 2]},
+            {**base, "preset": "ema_act"},  # written before rollouts were kept: left out
+            {**base, "preset": "fe_ema_act", "seed": 1, "episode_stages": [4] * 6}]  # no other row of seed 1
+    lines = t3.paired_table(rows).splitlines()
+    assert len(lines) == 3  # header, rule, one pair
+    # in Table III's order (act first): both succeed on 1 rollout, ACT alone on 1, FEWT alone on 3
+    assert lines[2] == "| insertion | 120x160 | 0 | `act` vs `fewt` | 6 | 1 | 1 | 3 | 0.625 |"
+    assert t3.paired_table(rows[2:]) == ""
