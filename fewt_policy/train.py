@@ -538,22 +538,25 @@ class _Trainer:
 
     def resume_state(self) -> dict[str, Any]:
         """What every checkpoint carries so that a run can go on from it."""
+        now = time.perf_counter()
         return dict(step=self.step, optimizer=self.optimizer.state_dict(), rng=_rng_state(), best_val=self.best_val,
-                    train_config=dataclasses.asdict(self.cfg), train_seconds=self.seconds(),
-                    train_segments=self.segments())
+                    train_config=dataclasses.asdict(self.cfg), train_seconds=self.seconds(now),
+                    train_segments=self.segments(now))
 
-    def segments(self) -> list[dict[str, Any]]:
+    def segments(self, now: float | None = None) -> list[dict[str, Any]]:
         """Which steps each process trained and how (``train_segments``): the earlier processes' from the
         checkpoint resumed, then this one's, so a run resumed elsewhere or with other threads says so."""
         if self.step == self.start_step:
             return list(self.segments_before)
-        here = {"from_step": self.start_step, "to_step": self.step, "seconds": time.perf_counter() - self.t0,
+        now = time.perf_counter() if now is None else now
+        here = {"from_step": self.start_step, "to_step": self.step, "seconds": now - self.t0,
                 "device": self.device.type, "world": self.world, "torch_threads": torch.get_num_threads(),
                 "cpu_capability": torch.backends.cpu.get_cpu_capability(), "bf16": bool(self.cfg.bf16)}
         return [*self.segments_before, here]
 
-    def seconds(self) -> float:
-        return self.seconds_before + time.perf_counter() - self.t0
+    def seconds(self, now: float | None = None) -> float:
+        """Training seconds over every process of the run, up to ``now`` (``time.perf_counter()``)."""
+        return self.seconds_before + (time.perf_counter() if now is None else now) - self.t0
 
     def _optimise(self, batch: Mapping[str, torch.Tensor]) -> tuple[dict[str, float], float]:
         """One gradient step on ``batch``; returns the loss terms and the gradient norm before clipping."""
@@ -666,7 +669,7 @@ class _Trainer:
         if self.world > 1:
             dist.barrier()
         return {"step": self.step, "best_val": self.best_val, "last": str(self.last_path), "best": str(self.best_path),
-                "train_seconds": self.seconds(), "train_segments": self.segments(),
+                "train_seconds": self.seconds(now := time.perf_counter()), "train_segments": self.segments(now),
                 "train_episodes": len(self.train_files),
                 "val_episodes": len(self.val_files)}
 

@@ -226,7 +226,10 @@ def test_checkpoints_say_which_steps_each_process_trained_and_how(tiny_data, tmp
     assert {s["device"] for s in segments} == {"cpu"} and {s["world"] for s in segments} == {1}
     assert {s["cpu_capability"] for s in segments} == {torch.backends.cpu.get_cpu_capability()}
     assert {s["bf16"] for s in segments} == {False}
-    assert sum(s["seconds"] for s in segments) == pytest.approx(summary["train_seconds"], rel=0.05)
+    # the segments add up to the run's seconds, in the checkpoint and in the summary
+    ckpt_seconds = load_checkpoint(run / "last.safetensors")["train_seconds"]
+    assert sum(s["seconds"] for s in segments) == pytest.approx(ckpt_seconds, abs=1e-6)
+    assert sum(s["seconds"] for s in summary["train_segments"]) == pytest.approx(summary["train_seconds"], abs=1e-6)
     train(_train_cfg(tiny_data, run, steps=6, resume=True))  # nothing left to train: no empty segment
     assert steps(load_checkpoint(run / "last.safetensors")["train_segments"]) == steps(segments)
 
