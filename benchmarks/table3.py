@@ -395,17 +395,17 @@ def trained_on(row: dict) -> str:
     parts = _segment_parts(row.get("train_segments") or [])
     if len(parts) > 1:
         where = "; ".join(f"{how} to step {to}" for how, to in parts[:-1]) + f"; {parts[-1][0]}"
-    elif where == "? ?, ?":
-        where = "not recorded"
     return where if row.get("trained_by") == "benchmarks/table3.py" else f"{where} ({Path(row['trained_by']).name})"
 
 
 def _how(row: dict) -> str:
-    """``AVX2 fp32, alone``: the CPU capability, precision and cells at once that ``row`` records."""
+    """``AVX2 fp32, alone``: the CPU capability, precision and cells at once that ``row`` records
+    (``?`` for each it does not; ``not recorded`` when it records none)."""
     at_once = "?"
     if "jobs" in row or "torch_threads" in row:
         at_once = "alone" if cell_jobs(row) == 1 else f"{cell_jobs(row)} at once"
-    return f"{row.get('cpu_capability') or '?'} {({True: 'bf16', False: 'fp32'}.get(row.get('bf16'), '?'))}, {at_once}"
+    how = f"{row.get('cpu_capability') or '?'} {({True: 'bf16', False: 'fp32'}.get(row.get('bf16'), '?'))}, {at_once}"
+    return "not recorded" if how == "? ?, ?" else how
 
 
 def _segment_parts(segments: list[dict]) -> list[tuple[str, int]]:
@@ -413,7 +413,7 @@ def _segment_parts(segments: list[dict]) -> list[tuple[str, int]]:
     alike merged: (how, the step reached). One thread means a ``--jobs`` shard, as in :func:`cell_jobs`."""
     parts: list[tuple[str, int]] = []
     for seg in segments:
-        how = "not recorded" if _how(seg) == "? ?, ?" else _how(seg)
+        how = _how(seg)
         if parts and parts[-1][0] == how:
             parts[-1] = (how, int(seg["to_step"]))
         else:

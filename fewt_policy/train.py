@@ -543,20 +543,19 @@ class _Trainer:
                     train_config=dataclasses.asdict(self.cfg), train_seconds=self.seconds(now),
                     train_segments=self.segments(now))
 
-    def segments(self, now: float | None = None) -> list[dict[str, Any]]:
+    def segments(self, now: float) -> list[dict[str, Any]]:
         """Which steps each process trained and how (``train_segments``): the earlier processes' from the
         checkpoint resumed, then this one's, so a run resumed elsewhere or with other threads says so."""
         if self.step == self.start_step:
             return list(self.segments_before)
-        now = time.perf_counter() if now is None else now
         here = {"from_step": self.start_step, "to_step": self.step, "seconds": now - self.t0,
                 "device": self.device.type, "world": self.world, "torch_threads": torch.get_num_threads(),
                 "cpu_capability": torch.backends.cpu.get_cpu_capability(), "bf16": bool(self.cfg.bf16)}
         return [*self.segments_before, here]
 
-    def seconds(self, now: float | None = None) -> float:
+    def seconds(self, now: float) -> float:
         """Training seconds over every process of the run, up to ``now`` (``time.perf_counter()``)."""
-        return self.seconds_before + (time.perf_counter() if now is None else now) - self.t0
+        return self.seconds_before + now - self.t0
 
     def _optimise(self, batch: Mapping[str, torch.Tensor]) -> tuple[dict[str, float], float]:
         """One gradient step on ``batch``; returns the loss terms and the gradient norm before clipping."""
