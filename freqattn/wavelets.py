@@ -65,9 +65,29 @@ Coeffs2 = tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
 # helpers
 
 
+def _load_filters() -> dict[str, tuple[tuple[np.ndarray, ...], int]]:
+    """Every pywt discrete wavelet: ((dec_lo, dec_hi, rec_lo, rec_hi) as float64 arrays, dec_len).
+
+    Read once at import (a few ms for pywt's 106 wavelets), because ``torch.compile`` cannot trace
+    into pywt's Cython objects (``pywt.wavelist``, ``pywt.Wavelet``); it does trace numpy on
+    constant arrays. Some biorthogonal banks have filters of different lengths; they are zero-padded
+    to equal length, as pywt pads them.
+    """
+    out = {}
+    for name in pywt.wavelist(kind="discrete"):
+        w = pywt.Wavelet(name)
+        banks = [np.asarray(f, dtype=np.float64) for f in w.filter_bank]
+        length = max(len(f) for f in banks)
+        out[name] = (tuple(np.pad(f, (0, length - len(f))) for f in banks), w.dec_len)
+    return out
+
+
+_FILTERS = _load_filters()
+
+
 def _wavelet_name(wavelet: str | pywt.Wavelet) -> str:
     name = wavelet.name if isinstance(wavelet, pywt.Wavelet) else wavelet
-    if not isinstance(name, str) or name not in pywt.wavelist(kind="discrete"):
+    if not isinstance(name, str) or name not in _FILTERS:
         raise ValueError(
             f"unknown wavelet {wavelet!r}; expected a discrete wavelet name that pywt.Wavelet knows, "
             f"e.g. 'haar', 'db2', 'sym4', 'bior2.2' (see pywt.wavelist(kind='discrete'))"
@@ -81,14 +101,16 @@ def _check_mode(mode: str) -> str:
     return mode
 
 
-@functools.lru_cache(maxsize=64)
 def _filters(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(dec_lo, dec_hi, rec_lo, rec_hi) of a pywt wavelet as float64 arrays of equal length."""
-    w = pywt.Wavelet(name)
-    banks = [np.asarray(f, dtype=np.float64) for f in w.filter_bank]
-    length = max(len(f) for f in banks)
-    # Some biorthogonal banks have filters of different lengths; pywt pads them to equal length.
-    return tuple(np.pad(f, (0, length - len(f))) for f in banks)  # type: ignore[return-value]
+    return _FILTERS[name][0]  # type: ignore[return-value]
+
+
+def _max_level(data_len: int, filt_len: int) -> int:
+    """pywt.dwt_max_level in integers: the largest k with (filt_len - 1) * 2**k <= data_len."""
+    if filt_len <= 1 or data_len < filt_len - 1:
+        return 0
+    return (data_len // (filt_len - 1)).bit_length() - 1
 
 
 def _tensor(a: np.ndarray, like: torch.Tensor) -> torch.Tensor:
@@ -104,7 +126,7 @@ def _coeff_len(n: int, filt_len: int, mode: str) -> int:
 
 def dwt_max_level(data_len: int, wavelet: str | pywt.Wavelet) -> int:
     """The deepest useful decomposition level, as ``pywt.dwt_max_level``."""
-    return pywt.dwt_max_level(data_len, pywt.Wavelet(_wavelet_name(wavelet)).dec_len)
+    return _max_level(data_len, _FILTERS[_wavelet_name(wavelet)][1])
 
 
 @functools.lru_cache(maxsize=512)
@@ -143,7 +165,9 @@ def _extend(x: torch.Tensor, dim: int, left: int, right: int, mode: str) -> torc
     if mode == "zero" and left <= n and right <= n:
         pad = [0, 0] * (x.dim() - 1 - (dim % x.dim())) + [left, right]
         return F.pad(x, pad)
-    index, zero_fill = _extension_index(n, left, right, mode)
+    # Not cached while tracing (torch.compile traces the numpy instead; no lru_cache warning).
+    lookup = _extension_index.__wrapped__ if torch.compiler.is_compiling() else _extension_index
+    index, zero_fill = lookup(n, left, right, mode)
     if zero_fill:
         x = torch.cat([x, x.new_zeros(x.shape[:dim % x.dim()] + (1,) + x.shape[dim % x.dim() + 1 :])], dim=dim)
         index = np.where(index < 0, n, index)
@@ -381,7 +405,7 @@ def idwt2(
 
 
 def _resolve_level(level: int | None, size: int, name: str, fn: str) -> int:
-    max_level = pywt.dwt_max_level(size, pywt.Wavelet(name).dec_len)
+    max_level = _max_level(size, _FILTERS[name][1])
     if level is None:
         return max_level
     if not isinstance(level, int) or level < 0:

@@ -170,6 +170,33 @@ def test_torch_compile_matches_eager():
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("wavelet", ["haar", "db2", "bior2.2"])
+@pytest.mark.parametrize("mode", ["zero", "symmetric", "periodization"])
+def test_whole_graph_compiles_for_any_wavelet_and_matches_pywt(wavelet, mode):
+    # fullgraph: a graph break (e.g. a call into pywt's Cython objects) is an error, not a slow path
+    torch._dynamo.reset()  # each case recompiles the same code: stay under dynamo's recompile limit
+    def forward(t1, t2):
+        return fa.dwt(t1, wavelet, mode), fa.dwt2(t2, wavelet, mode), fa.DWT1d(wavelet, mode)(t1)
+
+    x1, x2 = torch.randn(2, 3, 13, dtype=torch.float64), torch.randn(2, 3, 11, 14, dtype=torch.float64)
+    (ca, cd), (a2, (h2, v2, d2)), bands = torch.compile(forward, backend="aot_eager", fullgraph=True)(x1, x2)
+    ref1 = pywt.dwt(x1.numpy(), wavelet, mode=mode)
+    ref2 = pywt.dwt2(x2.numpy(), wavelet, mode=mode)
+    for ours, theirs in zip((ca, cd, bands[..., 0, :], bands[..., 1, :]), ref1 + ref1):
+        np.testing.assert_allclose(_np(ours), theirs, atol=1e-10)
+    for ours, theirs in zip((a2, h2, v2, d2), (ref2[0], *ref2[1])):
+        np.testing.assert_allclose(_np(ours), theirs, atol=1e-10)
+    inverse = torch.compile(lambda c: fa.idwt(c, wavelet, mode), backend="aot_eager", fullgraph=True)
+    np.testing.assert_allclose(_np(inverse((ca, cd))), pywt.idwt(*ref1, wavelet, mode=mode), atol=1e-10)
+
+
+def test_max_level_matches_pywt():
+    for name in ["haar", "db2", "db4", "sym5", "bior2.2", "coif3", "dmey"]:
+        for n in [0, 1, 2, 3, 5, 7, 8, 9, 31, 32, 33, 100, 1000, 4097]:
+            assert fa.dwt_max_level(n, name) == pywt.dwt_max_level(n, pywt.Wavelet(name).dec_len), (name, n)
+
+
+@pytest.mark.slow
 def test_onnx_export_matches_onnxruntime(tmp_path):
     ort = pytest.importorskip("onnxruntime")
 
