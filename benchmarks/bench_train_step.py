@@ -10,7 +10,11 @@ and noisy, so the variants take turns). Rows:
   on random weights (residual branches fixed at 0). Kept as the speed baseline only.
 - ``batchnorm`` / ``groupnorm``: the trainable norms, fp32 and bf16 autocast.
 - ``+ channels_last``: the backbone and its input in NHWC.
-- ``+ compile``: ``torch.compile`` of the network (first call compiles; not timed).
+- ``+ compile``: ``torch.compile`` of the network (first call compiles; not timed): BatchNorm in
+  bf16, and the recipe's own GroupNorm + channels_last in fp32 and in bf16.
+
+``--fp32-only`` drops the bf16 rows, which on a CPU without native bf16 (AVX2 only) take about 5 s
+a step and only show that the recipe is right to train in fp32 there.
 
 The loss rows (``--loss-steps N``) train each variant N steps on the same fixed batch and report
 the last loss, to show bf16 does not change what is learnt beyond noise.
@@ -74,6 +78,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--steps-per-round", type=int, default=3)
     ap.add_argument("--no-compile", action="store_true")
+    ap.add_argument("--fp32-only", action="store_true", help="leave out the bf16 autocast rows")
     ap.add_argument("--loss-steps", type=int, default=0, help="also train each variant this many steps")
     args = ap.parse_args()
     from fewt_policy import make_config
@@ -90,7 +95,13 @@ def main() -> None:
         ("groupnorm bf16 + channels_last (recipe)", "groupnorm", True, True, False),
     ]
     if not args.no_compile:
-        variants.append(("batchnorm bf16 + compile", "batchnorm", True, False, True))
+        variants += [
+            ("batchnorm bf16 + compile", "batchnorm", True, False, True),
+            ("groupnorm fp32 + channels_last + compile", "groupnorm", False, True, True),
+            ("groupnorm bf16 + channels_last + compile", "groupnorm", True, True, True),
+        ]
+    if args.fp32_only:
+        variants = [v for v in variants if not v[2]]
     print(f"# {machine()}; batch {args.batch}, {image_size[0]}x{image_size[1]}, cpu scale")
     rows = []
     for preset in args.presets:
