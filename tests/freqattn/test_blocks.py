@@ -252,6 +252,15 @@ def test_feema_torch_compile_matches_eager():
         torch.testing.assert_close(torch.compile(m, fullgraph=True)(x), m(x), atol=1e-5, rtol=1e-5)
 
 
+@pytest.mark.slow
+def test_tsdwt_compiles_as_one_graph_and_matches_eager():
+    # TS-DWT sits in every FEWT encoder layer; its 1-D DWT once called into pywt and broke the graph
+    m = fa.TSDWT(32, wavelet="db2").eval()
+    x = torch.randn(2, 23, 32)  # odd length: the DWT pads
+    with torch.no_grad():
+        torch.testing.assert_close(torch.compile(m, fullgraph=True)(x), m(x), atol=1e-5, rtol=1e-5)
+
+
 @pytest.mark.parametrize("block", [fa.EMA, fa.FEEMA])
 def test_blocks_take_the_keywords_timm_families_pass(block):
     timm = pytest.importorskip("timm")
