@@ -386,6 +386,31 @@ def table3(rows: list[dict], image_sizes: dict[str, tuple[int, int]]) -> str:
     return table(header, out)
 
 
+def resolution_table(rows: list[dict], image_sizes: dict[str, tuple[int, int]]) -> str:
+    """The resolution check beside the same rows at the recipe's resolution: per task it ran on, a table of
+    its presets at both image sizes, over the training seeds it ran (so both sizes pool the same seeds),
+    each stage in % with a 95% Wilson interval and the paper's number after a slash. Empty before the
+    check has a finished cell."""
+    out = []
+    for i, task in enumerate(TASKS):
+        check = [r for r in rows if r["tier"] == "resolution" and r["task"] == task]
+        if not check:
+            continue
+        seeds = sorted({r["seed"] for r in check})
+        lines = []
+        for preset in PRIMARY:
+            for size in (tuple(image_sizes[task]), RESOLUTION_CHECK):
+                sel = [r for r in rows if (r["task"], r["preset"]) == (task, preset) and r["seed"] in seeds
+                       and tuple(r["image_size"]) == size and r["tier"] in ("primary", "resolution")]
+                n = sum(r["episodes"] for r in sel)
+                if n:
+                    lines.append([f"`{preset}`", "x".join(map(str, size)), ", ".join(map(str, seeds))]
+                                 + [f"{_pct(sum(r['stage_counts'][st] for r in sel), n)} / {PAPER[preset][3 * i + j]}"
+                                    for j, st in enumerate(PAPER_STAGES[task])])
+        out.append(f"{task}:\n\n" + table(["preset", "image", "seeds", *PAPER_STAGES[task]], lines))
+    return "\n\n".join(out)
+
+
 def trained_on(row: dict) -> str:
     """Where and how a cell trained, from what its result records: CPU capability, precision, and how
     many cells trained at once (``?`` for what a result does not say). A cell whose training processes
@@ -477,18 +502,14 @@ def _cell(row: dict) -> Cell:
 
 def figures(rows: list[dict], study: str, runs: Path, results: Path, fig_dir: Path) -> list[Path]:
     """Fig. 6 and Fig. 8 from the JSON files; Fig. 3 and Fig. 7 from the primary cells' kept analyses (made first
-    for the cells that have none and whose weights are still there), and Fig. 3 of the secondary rows
-    (``<method>_<task>_secondary_<study>.png``) from theirs."""
-    import numpy as np
-
+    for the primary and resolution cells that have none and whose weights are still there), Fig. 3 of the
+    secondary rows (``<method>_<task>_secondary_<study>.png``) from theirs, and the resolution check's
+    Fig. 3, 6 and 7 (``_resolution_figures``)."""
     from fewt_policy.analysis.plots import plot_alpha, plot_success_distributions
 
     made = []
     primary = [r for r in rows if r["tier"] == "primary"]
-    hist = {f"{r['preset']} {r['task']} seed {r['seed']}":
-            {m: (np.array([s for s, _ in v]), np.array([a for _, a in v])) for m, v in r["alpha"].items()}
-            for r in primary if r["alpha"]}  # the FE-EMA rows: fe_ema_act and fewt
-    if hist:
+    if hist := _alpha_histories(primary):
         made.append(plot_alpha(hist, fig_dir / f"alpha_{study}.png"))
     for task in TASKS:
         groups = {p: [results / f"{_cell(r).name}.json" for r in primary if r["task"] == task and r["preset"] == p]
@@ -496,11 +517,58 @@ def figures(rows: list[dict], study: str, runs: Path, results: Path, fig_dir: Pa
         groups = {p: g for p, g in groups.items() if g}
         if groups:
             made.append(plot_success_distributions(groups, fig_dir / f"success_{task}_{study}.png"))
-    fill_analyses(primary, runs, results)
+    fill_analyses([r for r in rows if r["tier"] in ("primary", "resolution")], runs, results)
     for task in TASKS:
         made += _analysis_figures(task, primary, results, study, fig_dir)
     made += _secondary_figures(rows, results, study, fig_dir)
+    made += _resolution_figures(rows, results, study, fig_dir)
     return made
+
+
+def _alpha_histories(rows: list[dict], sized: bool = False) -> dict[str, dict]:
+    """Fig. 6's input from the results' logged alpha: ``{label: {module: (steps, alpha)}}`` for the rows that
+    have it (the FE-EMA rows, ``fe_ema_act`` and ``fewt``); ``sized`` puts the image size in each label."""
+    import numpy as np
+
+    return {f"{r['preset']} {r['task']}" + (f" {'x'.join(map(str, r['image_size']))}" if sized else "")
+            + f" seed {r['seed']}":
+            {m: (np.array([s for s, _ in v]), np.array([a for _, a in v])) for m, v in r["alpha"].items()}
+            for r in rows if r.get("alpha")}
+
+
+def _resolution_figures(rows: list[dict], results: Path, study: str, fig_dir: Path) -> list[Path]:
+    """The resolution check's figures, per task it ran on (``<task>_<H>x<W>`` in each name): Fig. 3 of its rows
+    kept for its lowest training seed, Fig. 7 of its FEWT there, and Fig. 6 of its FE-EMA rows beside the
+    same task's primary FE-EMA rows at the recipe's resolution, so alpha is seen at both layer4 sizes."""
+    from fewt_policy.analysis.plots import plot_alpha
+
+    made = []
+    check = [r for r in rows if r["tier"] == "resolution"]
+    for task in TASKS:
+        mine = [r for r in check if r["task"] == task]
+        if not mine:
+            continue
+        size = "x".join(map(str, mine[0]["image_size"]))
+        seed = min(r["seed"] for r in mine)
+        kept = _one_frame(task, seed, _kept(results, mine, task, seed, PRIMARY, tier="resolution"))
+        if kept:
+            made += _cam_panels(f"{task} {size}", seed, kept, fig_dir, f"{task}_{size}_{study}")
+        if "tsdwt_weights" in kept.get("fewt", {}):
+            made.append(_tsdwt_figure(kept["fewt"], fig_dir / f"tsdwt_{task}_{size}_{study}.png"))
+        same_task = [r for r in rows if r["task"] == task and r["tier"] == "primary"] + mine
+        if hist := _alpha_histories(same_task, sized=True):
+            made.append(plot_alpha(hist, fig_dir / f"alpha_{task}_{size}_{study}.png"))
+    return made
+
+
+def _tsdwt_figure(analysis: dict, out: Path) -> Path:
+    """Fig. 7 from one kept FEWT analysis."""
+    import numpy as np
+
+    from fewt_policy.analysis.plots import plot_tsdwt_attention
+
+    return plot_tsdwt_attention({k: analysis[f"tsdwt_{k}"].astype(np.float32) for k in ("weights", "before", "after")},
+                                out)
 
 
 def analysis_file(results: Path, cell: Cell) -> Path:
@@ -598,10 +666,6 @@ def _analysis_figures(task: str, rows: list[dict], results: Path, study: str, fi
     was never kept, such as one trained before ``save_analysis`` existed, is left out, not stood in
     for). Fig. 7 is the lowest seed's FEWT.
     """
-    import numpy as np
-
-    from fewt_policy.analysis.plots import plot_tsdwt_attention
-
     seeds = sorted({r["seed"] for r in rows if r["task"] == task and r["tier"] == "primary"})
     kept = {s: _one_frame(task, s, a) for s in seeds if (a := _kept(results, rows, task, s, PRIMARY))}
     made = []
@@ -611,20 +675,22 @@ def _analysis_figures(task: str, rows: list[dict], results: Path, study: str, fi
         made += _cam_panels(task, shown[0], kept[shown[0]], fig_dir, f"{task}_{study}")
     fewt = [a["fewt"] for _, a in sorted(kept.items()) if "tsdwt_weights" in a.get("fewt", {})]
     if fewt:
-        att = {k: fewt[0][f"tsdwt_{k}"].astype(np.float32) for k in ("weights", "before", "after")}
-        made.append(plot_tsdwt_attention(att, fig_dir / f"tsdwt_{task}_{study}.png"))
+        made.append(_tsdwt_figure(fewt[0], fig_dir / f"tsdwt_{task}_{study}.png"))
     return made
 
 
-def _kept(results: Path, rows: list[dict], task: str, seed: int, presets: Sequence[str]) -> dict[str, dict]:
-    """The kept analyses of ``task``'s cells of one training ``seed`` at the recipe's resolution, preset ->
-    arrays, in ``presets``' order; presets with no kept analysis are left out."""
+def _kept(results: Path, rows: list[dict], task: str, seed: int, presets: Sequence[str],
+          tier: str | None = None) -> dict[str, dict]:
+    """The kept analyses of ``task``'s cells of one training ``seed``, preset -> arrays, in ``presets``' order;
+    presets with no kept analysis are left out. The cells are those of ``tier`` (the resolution check), or
+    by default each preset's tier at the recipe's resolution (primary or secondary)."""
     import numpy as np
 
     kept = {}
     for preset in presets:
-        r = next((r for r in rows if (r["task"], r["seed"], r["preset"], r["tier"]) == (task, seed, preset,
-                  "secondary" if preset in SECONDARY else "primary")), None)
+        want = tier or ("secondary" if preset in SECONDARY else "primary")
+        r = next((r for r in rows if (r["task"], r["seed"], r["preset"], r["tier"]) == (task, seed, preset, want)),
+                 None)
         if r is not None and analysis_file(results, _cell(r)).exists():
             with np.load(analysis_file(results, _cell(r))) as z:
                 kept[preset] = {k: z[k] for k in z.files}
@@ -657,7 +723,8 @@ def _one_frame(task: str, seed: int, kept: dict[str, dict]) -> dict[str, dict]:
 
 
 def _cam_panels(task: str, seed: int, kept: dict[str, dict], fig_dir: Path, stem: str) -> list[Path]:
-    """One Grad-CAM and one LayerCAM panel (``<method>_<stem>.png``) of the rows in ``kept``, in its order."""
+    """One Grad-CAM and one LayerCAM panel (``<method>_<stem>.png``) of the rows in ``kept``, in its order;
+    ``task`` names the task (and resolution, where it is not the recipe's) in the title."""
     import numpy as np
 
     from fewt_policy.analysis.gradcam import cam_panel
@@ -887,6 +954,10 @@ def main(argv: list[str] | None = None) -> None:
     report = (f"# Table III at CPU scale (study {study})\n\nOurs (% with 95% Wilson interval, pooled over "
               f"training seeds) / the paper's %; seeds per task in the last column.\n\n{table3(rows, sizes)}\n\n"
               f"## Every cell\n\n{per_cell_table(rows)}\n")
+    if check := resolution_table(rows, sizes):
+        report += (f"\n## Resolution check\n\nThe primary rows at {'x'.join(map(str, RESOLUTION_CHECK))} (layer4 "
+                   "8x10) beside the same rows and training seeds at the recipe's resolution (layer4 4x5): % with "
+                   f"95% Wilson interval / the paper's %.\n\n{check}\n")
     if paired := paired_table(rows):
         report += ("\n## Rollout by rollout\n\nCells of one training seed, task and resolution on the same "
                    f"rollout seeds: final-stage successes of each alone and of both.\n\n{paired}\n")

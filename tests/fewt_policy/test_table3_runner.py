@@ -453,3 +453,72 @@ def test_rows_of_one_seed_are_compared_rollout_by_rollout():
     # in Table III's order (act first): both succeed on 1 rollout, ACT alone on 1, FEWT alone on 3
     assert lines[2] == "| insertion | 120x160 | 0 | `act` vs `fewt` | 6 | 1 | 1 | 3 | 0.625 |"
     assert t3.paired_table(rows[2:]) == ""
+
+
+def test_the_resolution_check_is_reported_beside_the_same_seeds_at_the_recipes_resolution():
+    # TransferCube's primary rows at 240x320 beside the same rows at 120x160, pooled over the training seeds the
+    # check ran (seed 1's 120x160 cell is left out), with Wilson intervals computed by scipy, independently.
+    from scipy.stats import binomtest
+
+    t3 = _table3()
+    names = ["touched", "lifted", "transferred"]
+
+    def row(preset, size, seed, counts, tier):
+        return dict(task="transfer_cube", image_size=list(size), preset=preset, seed=seed, tier=tier, episodes=50,
+                    stage_names=names, stage_counts=dict(zip(names, counts)))
+
+    rows = [row("act", (120, 160), 0, (40, 30, 20), "primary"), row("act", (120, 160), 1, (10, 5, 1), "primary"),
+            row("fewt", (120, 160), 0, (45, 35, 25), "primary"), row("ema_act", (120, 160), 0, (1, 1, 1), "secondary")]
+    sizes = {"transfer_cube": (120, 160), "insertion": (120, 160)}
+    assert t3.resolution_table(rows, sizes) == ""  # nothing at 240x320 yet: no section
+    rows.append(row("act", t3.RESOLUTION_CHECK, 0, (48, 44, 33), "resolution"))
+    lines = t3.resolution_table(rows, sizes).splitlines()
+    assert lines[0] == "transfer_cube:" and lines[2] == "| preset | image | seeds | touched | lifted | transferred |"
+
+    def pct(k):
+        ci = binomtest(k, 50).proportion_ci(0.95, method="wilson")
+        return f"{100 * k / 50:.0f} ({100 * ci.low:.0f}-{100 * ci.high:.0f})"
+
+    assert lines[4:] == [
+        f"| `act` | 120x160 | 0 | {pct(40)} / 97 | {pct(30)} / 90 | {pct(20)} / 86 |",
+        f"| `act` | 240x320 | 0 | {pct(48)} / 97 | {pct(44)} / 90 | {pct(33)} / 86 |",
+        f"| `fewt` | 120x160 | 0 | {pct(45)} / 100 | {pct(35)} / 98 | {pct(25)} / 98 |"]
+
+
+def test_the_resolution_checks_figures_show_its_own_cells(tmp_path):
+    # Fig. 3 and Fig. 7 of the 240x320 cells (not the 120x160 ones of the same seed), Fig. 6 with FE-EMA's alpha at
+    # both resolutions in one plot; one seed's 240x320 analyses on different frames are an error.
+    import numpy as np
+    from matplotlib.image import imread
+
+    t3 = _table3()
+    rng = np.random.default_rng(2)
+    small = rng.integers(0, 256, (120, 160, 3), dtype=np.uint8)
+    big = rng.integers(0, 256, (*t3.RESOLUTION_CHECK, 3), dtype=np.uint8)
+
+    def keep(preset, tier, frame, alpha=()):
+        cell = t3.Cell("transfer_cube", frame.shape[:2], preset, 0, tier)
+        arrays = {"episode": np.array("episode_7.hdf5"), "frame": frame,
+                  **{m: rng.random(frame.shape[:2]).astype(np.float16) for m in t3.CAM_METHODS}}
+        if preset == "fewt":
+            arrays.update({f"tsdwt_{k}": rng.random((22, 8)).astype(np.float16)
+                           for k in ("weights", "before", "after")})
+        np.savez_compressed(t3.analysis_file(tmp_path, cell), **arrays)
+        return {**t3.asdict(cell), "alpha": {"model.backbone.layer4.feema": [list(a) for a in alpha]} if alpha else {}}
+
+    rows = [keep("act", "primary", small), keep("fewt", "primary", small, [(0, 0.5), (100, 0.2)])]
+    assert t3._resolution_figures(rows, tmp_path, "s", tmp_path / "figs") == []  # no 240x320 cell yet
+    rows.append(keep("act", "resolution", big))
+    made = t3._resolution_figures(rows, tmp_path, "s", tmp_path / "figs")
+    assert [p.name for p in made] == ["gradcam_transfer_cube_240x320_s.png", "layercam_transfer_cube_240x320_s.png",
+                                      "alpha_transfer_cube_240x320_s.png"]
+    one = imread(made[0]).shape[1]  # frame + ACT's map at 240x320; the 120x160 maps are not in it
+    rows.append(keep("fewt", "resolution", big, [(0, 0.5), (100, 0.7)]))
+    made = t3._resolution_figures(rows, tmp_path, "s", tmp_path / "figs")
+    assert [p.name for p in made][2:] == ["tsdwt_transfer_cube_240x320_s.png", "alpha_transfer_cube_240x320_s.png"]
+    assert imread(made[0]).shape[1] > one
+    assert list(t3._alpha_histories(rows, sized=True)) == ["fewt transfer_cube 120x160 seed 0",
+                                                          "fewt transfer_cube 240x320 seed 0"]
+    rows.append(keep("fe_ema_act", "resolution", 255 - big))
+    with pytest.raises(ValueError, match="different frames"):
+        t3._resolution_figures(rows, tmp_path, "s", tmp_path / "figs")
