@@ -98,7 +98,8 @@ class EMA(_GroupedAttention):
             ``rd_channels``, ...; ``freqattn.helpers.TIMM_IGNORED_KWARGS``): accepted and ignored.
     """
 
-    def __init__(self, channels: int, factor: int = 32, *, device=None, dtype=None, **kwargs: Any) -> None:
+    def __init__(self, channels: int, factor: int = 32, *, device: torch.device | str | None = None,
+                 dtype: torch.dtype | None = None, **kwargs: Any) -> None:
         dd = factory_kwargs(kwargs, device, dtype)
         super().__init__(channels, factor, "EMA", dd)
         cg = channels // factor
@@ -160,7 +161,7 @@ class FEEMA(_GroupedAttention):
 
     def __init__(
         self, channels: int, factor: int = 32, wavelet: str = "haar", freq_groups: int | None = None, *,
-        device=None, dtype=None, **kwargs: Any,
+        device: torch.device | str | None = None, dtype: torch.dtype | None = None, **kwargs: Any,
     ) -> None:
         dd = factory_kwargs(kwargs, device, dtype)
         super().__init__(channels, factor, "FEEMA", dd)

@@ -64,7 +64,7 @@ class FECAM(nn.Module):
 
     def __init__(
         self, seq_len: int, hidden_ratio: int = 2, dropout: float = 0.1, norm: bool = True, *,
-        device=None, dtype=None, **kwargs: Any,
+        device: torch.device | str | None = None, dtype: torch.dtype | None = None, **kwargs: Any,
     ) -> None:
         super().__init__()
         dd = factory_kwargs(kwargs, device, dtype)

@@ -57,7 +57,7 @@ TIMM_IGNORED_KWARGS = ("act_layer", "gate_layer", "force_act_layer", "rd_ratio",
                        "rd_round_fn", "norm_layer")
 
 
-def factory_kwargs(kwargs: dict, device=None, dtype=None) -> dict:
+def factory_kwargs(kwargs: dict, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> dict:
     """The ``device``/``dtype`` factory keywords for a block's parameters; checks the rest of ``kwargs``.
 
     Keywords in :data:`TIMM_IGNORED_KWARGS` are dropped; any other unknown keyword raises a

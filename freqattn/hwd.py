@@ -54,8 +54,8 @@ class WaveletDownsample(nn.Module):
         stride: int = 2,
         wavelet: str = "haar",
         *,
-        device=None,
-        dtype=None,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__()

@@ -56,7 +56,7 @@ class TSDWT(nn.Module):
 
     def __init__(
         self, channels: int, wavelet: str = "haar", mode: str = "zero", kernel_size: int = 3, *,
-        device=None, dtype=None, **kwargs: Any,
+        device: torch.device | str | None = None, dtype: torch.dtype | None = None, **kwargs: Any,
     ) -> None:
         super().__init__()
         dd = factory_kwargs(kwargs, device, dtype)
