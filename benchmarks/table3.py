@@ -516,7 +516,8 @@ def figures(rows: list[dict], study: str, runs: Path, results: Path, fig_dir: Pa
                   for p in PRIMARY}
         groups = {p: g for p, g in groups.items() if g}
         if groups:
-            made.append(plot_success_distributions(groups, fig_dir / f"success_{task}_{study}.png"))
+            made.append(plot_success_distributions(groups, fig_dir / f"success_{task}_{study}.png",
+                                                   over=f"training seeds, {task}"))
     fill_analyses([r for r in rows if r["tier"] in ("primary", "resolution")], runs, results)
     for task in TASKS:
         made += _analysis_figures(task, primary, results, study, fig_dir)

@@ -148,13 +148,14 @@ def plot_tsdwt_attention(att: Mapping[str, np.ndarray], out: str | os.PathLike) 
 
 
 def plot_success_distributions(groups: Mapping[str, Sequence[str | os.PathLike]], out: str | os.PathLike,
-                               metric: str = "success_rate") -> Path:
+                               metric: str = "success_rate", over: str = "repeated evaluations") -> Path:
     """Fig. 8: violin and box plots of success rates over repeated evaluations.
 
     Args:
         groups: ``{policy label: [eval JSON paths]}``; each file is one repeated evaluation.
         out: PNG path.
         metric: JSON key to plot (``success_rate``).
+        over: What the files of a group repeat, for the title (``"training seeds, TransferCube"``).
     """
     labels, data = [], []
     for label, files in groups.items():
@@ -175,6 +176,6 @@ def plot_success_distributions(groups: Mapping[str, Sequence[str | os.PathLike]]
     ax.set_xticks(pos, labels)
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(-5, 105)
-    ax.set_title(f"success rate over repeated evaluations ({', '.join(str(len(d)) for d in data)} runs)")
+    ax.set_title(f"success rate over {over} ({', '.join(str(len(d)) for d in data)} runs)")
     ax.grid(alpha=0.3, axis="y")
     return _save(fig, out)
