@@ -411,6 +411,12 @@ def resolution_table(rows: list[dict], image_sizes: dict[str, tuple[int, int]]) 
     return "\n\n".join(out)
 
 
+def layer4(size: Sequence[int]) -> str:
+    """ResNet18's layer4 output size at input ``size`` (``"8x10"`` at 240x320): each of its five stride-2
+    stages (stem convolution, max-pool, layer2-4) rounds up."""
+    return "x".join(str(-(-int(n) // 32)) for n in size)
+
+
 def trained_on(row: dict) -> str:
     """Where and how a cell trained, from what its result records: CPU capability, precision, and how
     many cells trained at once (``?`` for what a result does not say). A cell whose training processes
@@ -957,8 +963,8 @@ def main(argv: list[str] | None = None) -> None:
               f"## Every cell\n\n{per_cell_table(rows)}\n")
     if check := resolution_table(rows, sizes):
         report += (f"\n## Resolution check\n\nThe primary rows at {'x'.join(map(str, RESOLUTION_CHECK))} (layer4 "
-                   "8x10) beside the same rows and training seeds at the recipe's resolution (layer4 4x5): % with "
-                   f"95% Wilson interval / the paper's %.\n\n{check}\n")
+                   f"{layer4(RESOLUTION_CHECK)}) beside the same rows and training seeds at the recipe's resolution "
+                   f"(layer4 {layer4(recipe_size())}): % with 95% Wilson interval / the paper's %.\n\n{check}\n")
     if paired := paired_table(rows):
         report += ("\n## Rollout by rollout\n\nCells of one training seed, task and resolution on the same "
                    f"rollout seeds: final-stage successes of each alone and of both.\n\n{paired}\n")

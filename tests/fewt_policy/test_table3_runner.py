@@ -522,3 +522,14 @@ def test_the_resolution_checks_figures_show_its_own_cells(tmp_path):
     rows.append(keep("fe_ema_act", "resolution", 255 - big))
     with pytest.raises(ValueError, match="different frames"):
         t3._resolution_figures(rows, tmp_path, "s", tmp_path / "figs")
+
+
+@pytest.mark.parametrize("size", [(120, 160), (240, 320), (121, 161), (97, 33)])
+def test_the_reports_layer4_size_is_resnet18s(size):
+    import timm
+    import torch
+
+    net = timm.create_model("resnet18", num_classes=0, global_pool="")
+    with torch.no_grad():
+        h, w = net(torch.zeros(1, 3, *size)).shape[2:]
+    assert _table3().layer4(size) == f"{h}x{w}"
