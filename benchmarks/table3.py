@@ -372,18 +372,24 @@ def table3(rows: list[dict], image_sizes: dict[str, tuple[int, int]]) -> str:
     out = []
     for preset in ROWS:
         cells, seeds = [], set()
-        for i, task in enumerate(TASKS):
+        for task in TASKS:
             sel = [r for r in rows if r["preset"] == preset and r["task"] == task
                    and tuple(r["image_size"]) == tuple(image_sizes[task])]
             seeds |= {(task, r["seed"]) for r in sel}
-            n = sum(r["episodes"] for r in sel)
-            for j, stage in enumerate(PAPER_STAGES[task]):
-                ours = _pct(sum(r["stage_counts"][stage] for r in sel), n) if n else "-"
-                cells.append(f"{ours} / {PAPER[preset][3 * i + j]}")
+            cells += _stages_vs_paper(sel, preset, task)
         if seeds:
             per_task = {t: sum(1 for tt, _ in seeds if tt == t) for t in TASKS}
             out.append([f"`{preset}`"] + cells + [" / ".join(str(per_task[t]) for t in TASKS)])
     return table(header, out)
+
+
+def _stages_vs_paper(sel: list[dict], preset: str, task: str) -> list[str]:
+    """``task``'s three Table III stages of the cells ``sel`` pooled: % with a 95% Wilson interval (``-``
+    where ``sel`` is empty), then the paper's % for ``preset`` after a slash."""
+    n = sum(r["episodes"] for r in sel)
+    first = 3 * TASKS.index(task)
+    return [f"{_pct(sum(r['stage_counts'][stage] for r in sel), n) if n else '-'} / {PAPER[preset][first + j]}"
+            for j, stage in enumerate(PAPER_STAGES[task])]
 
 
 def resolution_table(rows: list[dict], image_sizes: dict[str, tuple[int, int]]) -> str:
@@ -392,7 +398,7 @@ def resolution_table(rows: list[dict], image_sizes: dict[str, tuple[int, int]]) 
     each stage in % with a 95% Wilson interval and the paper's number after a slash. Empty before the
     check has a finished cell."""
     out = []
-    for i, task in enumerate(TASKS):
+    for task in TASKS:
         check = [r for r in rows if r["tier"] == "resolution" and r["task"] == task]
         if not check:
             continue
@@ -401,12 +407,10 @@ def resolution_table(rows: list[dict], image_sizes: dict[str, tuple[int, int]]) 
         for preset in PRIMARY:
             for size in (tuple(image_sizes[task]), RESOLUTION_CHECK):
                 sel = [r for r in rows if (r["task"], r["preset"]) == (task, preset) and r["seed"] in seeds
-                       and tuple(r["image_size"]) == size and r["tier"] in ("primary", "resolution")]
-                n = sum(r["episodes"] for r in sel)
-                if n:
-                    lines.append([f"`{preset}`", "x".join(map(str, size)), ", ".join(map(str, seeds))]
-                                 + [f"{_pct(sum(r['stage_counts'][st] for r in sel), n)} / {PAPER[preset][3 * i + j]}"
-                                    for j, st in enumerate(PAPER_STAGES[task])])
+                       and tuple(r["image_size"]) == size]  # a primary row's cells: primary or resolution tier
+                if sel:
+                    lines.append([f"`{preset}`", "x".join(map(str, size)), ", ".join(map(str, seeds)),
+                                  *_stages_vs_paper(sel, preset, task)])
         out.append(f"{task}:\n\n" + table(["preset", "image", "seeds", *PAPER_STAGES[task]], lines))
     return "\n\n".join(out)
 
