@@ -18,6 +18,11 @@ a step and only show that the recipe is right to train in fp32 there.
 
 The loss rows (``--loss-steps N``) train each variant N steps on the same fixed batch and report
 the last loss, to show bf16 does not change what is learnt beyond noise.
+
+``--profile`` instead profiles one step of what the recipe runs on this machine (GroupNorm,
+channels_last, bf16 where native) per preset with ``torch.profiler``: the backbone's convolutions
+by shape, forward and backward milliseconds with their arithmetic rate, and their share of the
+step, to tell a step bound by convolution arithmetic from one with time left elsewhere.
 """
 
 from __future__ import annotations
@@ -70,6 +75,63 @@ def _variant(preset, norm, bf16, channels_last, compile_, batch, image_size):
     return step
 
 
+# The ops that compute a convolution's forward on CPU (oneDNN, the fallback) and CUDA.
+CONV_FORWARD = ("aten::mkldnn_convolution", "aten::_slow_conv2d_forward", "aten::cudnn_convolution")
+
+
+def conv_rows(events) -> list[dict]:
+    """The convolutions of one profiled step, one row per (input, weight) shape, slowest first:
+    ``calls``, ``forward_ms`` and ``backward_ms`` (summed over calls), and ``gflop``, the forward's
+    arithmetic per call (2 * B * C_out * H_out * W_out * C_in/groups * k_h * k_w, the output size read off
+    the backward's incoming gradient; ``None`` without one). ``events``: ``key_averages(
+    group_by_input_shape=True)`` of the profile."""
+    fwd, bwd = {}, {}
+    for e in events:
+        shapes = [tuple(s) for s in e.input_shapes]
+        if e.key in CONV_FORWARD:
+            fwd[shapes[0], shapes[1]] = e
+        elif e.key == "aten::convolution_backward":  # (grad_output, input, weight, ...)
+            bwd[shapes[1], shapes[2]] = (e, shapes[0])
+    rows = []
+    for x, w in set(fwd) | set(bwd):
+        f = fwd.get((x, w))
+        b, out = bwd.get((x, w), (None, None))
+        gflop = None
+        if out is not None and len(out) == 4 == len(w):
+            gflop = 2 * out[0] * out[1] * out[2] * out[3] * w[1] * w[2] * w[3] / 1e9
+        rows.append({"input": x, "weight": w, "calls": (f or b).count, "gflop": gflop,
+                     "forward_ms": f.self_cpu_time_total / 1e3 if f else 0.0,
+                     "backward_ms": b.self_cpu_time_total / 1e3 if b else 0.0})
+    return sorted(rows, key=lambda r: -(r["forward_ms"] + r["backward_ms"]))
+
+
+def profile(presets, batch: int, image_size) -> None:
+    """Print, per preset, where one step of the recipe goes on this machine (``--profile``)."""
+    from torch.profiler import ProfilerActivity
+    from torch.profiler import profile as torch_profile
+
+    from fewt_policy.train import native_bf16
+
+    bf16 = native_bf16("cpu")
+    for preset in presets:
+        step = _variant(preset, "groupnorm", bf16, True, False, batch, image_size)
+        step()
+        step()
+        t0 = time.perf_counter()
+        with torch_profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+            step()
+        wall_ms = (time.perf_counter() - t0) * 1e3
+        rows = conv_rows(prof.key_averages(group_by_input_shape=True))
+        conv_ms = sum(r["forward_ms"] + r["backward_ms"] for r in rows)
+        print(f"\n## {preset}: groupnorm {'bf16' if bf16 else 'fp32'} + channels_last, one step {wall_ms:.0f} ms "
+              f"(profiled); convolutions {conv_ms:.0f} ms ({conv_ms / wall_ms:.0%})\n")
+        cells = [[str(r["input"]), str(r["weight"]), str(r["calls"]), f"{r['forward_ms']:.1f}",
+                  f"{r['backward_ms']:.1f}",
+                  f"{r['gflop'] * r['calls'] / (r['forward_ms'] / 1e3):.0f}" if r["gflop"] and r["forward_ms"] else "-"]
+                 for r in rows]
+        print(table(["input", "weight", "calls", "forward ms", "backward ms", "forward GFLOP/s"], cells))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--presets", nargs="+", default=["act", "fewt"])
@@ -80,10 +142,16 @@ def main() -> None:
     ap.add_argument("--no-compile", action="store_true")
     ap.add_argument("--fp32-only", action="store_true", help="leave out the bf16 autocast rows")
     ap.add_argument("--loss-steps", type=int, default=0, help="also train each variant this many steps")
+    ap.add_argument("--profile", action="store_true",
+                    help="profile one step of the recipe per preset: the convolutions by shape, their share of it")
     args = ap.parse_args()
     from fewt_policy import make_config
 
     image_size = tuple(args.image_size or make_config("act", "cpu").image_size)
+    if args.profile:
+        print(f"# {machine()}; batch {args.batch}, {image_size[0]}x{image_size[1]}, cpu scale")
+        profile(args.presets, args.batch, image_size)
+        return
     variants = [
         ("frozen BN (blind)", "frozen", False, False, False),
         ("batchnorm fp32", "batchnorm", False, False, False),
