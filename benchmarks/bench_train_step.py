@@ -83,8 +83,9 @@ def conv_rows(events) -> list[dict]:
     """The convolutions of one profiled step, one row per (input, weight) shape, slowest first:
     ``calls``, ``forward_ms`` and ``backward_ms`` (summed over calls), and ``gflop``, the forward's
     arithmetic per call (2 * B * C_out * H_out * W_out * C_in/groups * k_h * k_w, the output size read off
-    the backward's incoming gradient; ``None`` without one). ``events``: ``key_averages(
-    group_by_input_shape=True)`` of the profile."""
+    the backward's incoming gradient; ``None`` without one). Convolutions with the same input and weight
+    shapes share a row, as the profiler groups them (in ResNet18 each shape has one stride). ``events``:
+    ``key_averages(group_by_input_shape=True)`` of the profile."""
     fwd, bwd = {}, {}
     for e in events:
         shapes = [tuple(s) for s in e.input_shapes]
