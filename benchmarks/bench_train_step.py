@@ -149,8 +149,8 @@ def main() -> None:
     from fewt_policy import make_config
 
     image_size = tuple(args.image_size or make_config("act", "cpu").image_size)
+    print(f"# {machine()}; batch {args.batch}, {image_size[0]}x{image_size[1]}, cpu scale")
     if args.profile:
-        print(f"# {machine()}; batch {args.batch}, {image_size[0]}x{image_size[1]}, cpu scale")
         profile(args.presets, args.batch, image_size)
         return
     variants = [
@@ -171,7 +171,6 @@ def main() -> None:
         ]
     if args.fp32_only:
         variants = [v for v in variants if not v[2]]
-    print(f"# {machine()}; batch {args.batch}, {image_size[0]}x{image_size[1]}, cpu scale")
     rows = []
     for preset in args.presets:
         steps = {name: _variant(preset, *v, args.batch, image_size) for name, *v in variants}

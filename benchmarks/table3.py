@@ -53,13 +53,14 @@ alone at 1.85-2.05 steps/s on average (TransferCube ``fewt`` and ``act``, seed 1
 steps, plus 4 minutes of rollouts). Two one-thread cells side by side (``--jobs 2``) ran at
 1.4-1.7 steps/s each (Insertion seed 0; TransferCube seed 1), 2.8-3.4 together: 1.4-1.7x the cells
 per hour of one cell alone, about 125 minutes per pair. The grid costs about 1.5x the AMX estimate
-there. At 240x320 a step costs about 3x one at 120x160 there (1.11 against 0.40 s; its convolutions run
-near the two cores' AVX2 peak: ``bench_train_step.py --profile``), and a study cell trains at 1.12-1.13 s
-per step (1.32 on average over act's first 6450 steps, the host slowing later), 3.7-4.4 hours for 12k
-steps: longer than one session, so a 240x320 cell lands only where a
-later session keeps the machine and its checkpoint. A cell that ``benchmarks/cpu_recipe.py`` already
-ran (TransferCube ``act`` and ``fewt``, seed 0) is imported from its committed result JSON when its
-weights are not on the machine (``import_recipe_result``).
+there. At 240x320 a step costs about 3x one at 120x160 there (1226 against 398 ms, one profiled
+step of ``act`` at each size; its convolutions run near the two cores' AVX2 peak:
+``bench_train_step.py --profile``), and a study cell trains at 1.12-1.13 s per step (1.32 on average
+over act's first 6450 steps, the host slowing later), 3.7-4.4 hours for 12k steps: longer than one
+session, so a 240x320 cell lands only where a later session keeps the machine and its checkpoint.
+A cell that ``benchmarks/cpu_recipe.py`` already ran (TransferCube ``act`` and ``fewt``, seed 0) is
+imported from its committed result JSON when its weights are not on the machine
+(``import_recipe_result``).
 
 ``--plan`` lists every cell, the step its checkpoint reached, and the time left, priced from the
 finished cells of the same resolution on a CPU of the same capability (``plan``). ``--commit``
