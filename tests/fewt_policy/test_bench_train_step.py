@@ -3,6 +3,7 @@
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 from torch import nn
 
@@ -44,7 +45,7 @@ def test_conv_rows_count_each_convolution_and_its_arithmetic_as_fvcore_does():
         assert r["forward_ms"] > 0 and r["backward_ms"] > 0
     macs = {name: FlopCountAnalysis(m, torch.rand(*shape)).total() for name, m, shape in
             (("stem", stem, (2, 3, 40, 56)), ("grouped", grouped, (2, 16, 20, 28)))}
-    assert r_stem["gflop"] * 1e9 == 2 * macs["stem"]
-    assert r_grouped["gflop"] * 1e9 == 2 * macs["grouped"]
+    assert r_stem["gflop"] * 1e9 == pytest.approx(2 * macs["stem"], rel=1e-9)
+    assert r_grouped["gflop"] * 1e9 == pytest.approx(2 * macs["grouped"], rel=1e-9)
     head_row = rows[(1, 32, 5, 5), (8, 32, 1, 1)]
     assert head_row["gflop"] is None and head_row["backward_ms"] == 0.0
