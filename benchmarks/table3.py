@@ -554,8 +554,9 @@ def _alpha_histories(rows: list[dict], sized: bool = False) -> dict[str, dict]:
 
 def _resolution_figures(rows: list[dict], results: Path, study: str, fig_dir: Path) -> list[Path]:
     """The resolution check's figures, per task it ran on (``<task>_<H>x<W>`` in each name): Fig. 3 of its rows
-    kept for its lowest training seed, Fig. 7 of its FEWT there, and Fig. 6 of its FE-EMA rows beside the
-    same task's primary FE-EMA rows at the recipe's resolution, so alpha is seen at both layer4 sizes."""
+    kept for its lowest training seed, Fig. 7 of its FEWT there, and, once one of its FE-EMA rows has landed,
+    Fig. 6 of them beside the same task's primary FE-EMA rows at the recipe's resolution, so alpha is seen at
+    both layer4 sizes."""
     from fewt_policy.analysis.plots import plot_alpha
 
     made = []
@@ -571,9 +572,10 @@ def _resolution_figures(rows: list[dict], results: Path, study: str, fig_dir: Pa
             made += _cam_panels(f"{task} {size}", seed, kept, fig_dir, f"{task}_{size}_{study}")
         if "tsdwt_weights" in kept.get("fewt", {}):
             made.append(_tsdwt_figure(kept["fewt"], fig_dir / f"tsdwt_{task}_{size}_{study}.png"))
+        if not any(r.get("alpha") for r in mine):
+            continue  # no FE-EMA row at this size yet: the plot would hold only the recipe's resolution
         same_task = [r for r in rows if r["task"] == task and r["tier"] == "primary"] + mine
-        if hist := _alpha_histories(same_task, sized=True):
-            made.append(plot_alpha(hist, fig_dir / f"alpha_{task}_{size}_{study}.png"))
+        made.append(plot_alpha(_alpha_histories(same_task, sized=True), fig_dir / f"alpha_{task}_{size}_{study}.png"))
     return made
 
 

@@ -487,7 +487,8 @@ def test_the_resolution_check_is_reported_beside_the_same_seeds_at_the_recipes_r
 
 def test_the_resolution_checks_figures_show_its_own_cells(tmp_path):
     # Fig. 3 and Fig. 7 of the 240x320 cells (not the 120x160 ones of the same seed), Fig. 6 with FE-EMA's alpha at
-    # both resolutions in one plot; one seed's 240x320 analyses on different frames are an error.
+    # both resolutions in one plot once a 240x320 FE-EMA row has it; one seed's 240x320 analyses on different
+    # frames are an error.
     import numpy as np
     from matplotlib.image import imread
 
@@ -510,8 +511,8 @@ def test_the_resolution_checks_figures_show_its_own_cells(tmp_path):
     assert t3._resolution_figures(rows, tmp_path, "s", tmp_path / "figs") == []  # no 240x320 cell yet
     rows.append(keep("act", "resolution", big))
     made = t3._resolution_figures(rows, tmp_path, "s", tmp_path / "figs")
-    assert [p.name for p in made] == ["gradcam_transfer_cube_240x320_s.png", "layercam_transfer_cube_240x320_s.png",
-                                      "alpha_transfer_cube_240x320_s.png"]
+    # no alpha plot while no FE-EMA row at 240x320 has landed: it would show only the 120x160 runs
+    assert [p.name for p in made] == ["gradcam_transfer_cube_240x320_s.png", "layercam_transfer_cube_240x320_s.png"]
     one = imread(made[0]).shape[1]  # frame + ACT's map at 240x320; the 120x160 maps are not in it
     rows.append(keep("fewt", "resolution", big, [(0, 0.5), (100, 0.7)]))
     made = t3._resolution_figures(rows, tmp_path, "s", tmp_path / "figs")
