@@ -383,7 +383,9 @@ class _StopOnSignal:
     ``deliver()`` restores the previous handlers and, if a signal came, raises it again so that it
     takes its usual course once the run is saved. A second signal of the same kind before then is
     not deferred: it goes to the previous handler at once (a user pressing Ctrl-C twice means it).
-    Only the main thread can own signal handlers; elsewhere this does nothing.
+    A signal the process was started with ignored (``nohup``, or ``cmd &`` in a script, which ignores
+    SIGINT) stays ignored: the run does not stop on it, rather than stopping early and ending as if it
+    had finished. Only the main thread can own signal handlers; elsewhere this does nothing.
     """
 
     SIGNALS = (signal.SIGTERM, signal.SIGINT)
@@ -394,7 +396,8 @@ class _StopOnSignal:
 
     def __enter__(self) -> _StopOnSignal:
         if threading.current_thread() is threading.main_thread():
-            self.previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+            taken = [s for s in self.SIGNALS if signal.getsignal(s) is not signal.SIG_IGN]
+            self.previous = {s: signal.signal(s, self._handle) for s in taken}
         return self
 
     def _handle(self, signum: int, frame) -> None:

@@ -18,6 +18,18 @@ from tests.fewt_policy.episodes import TINY, write_episodes
 pytestmark = pytest.mark.slow
 
 
+@pytest.fixture
+def ctrl_c_as_in_a_terminal():
+    """SIGINT raises KeyboardInterrupt here and in the children started meanwhile, as in a terminal.
+
+    A test process started in the background (``make test &``, nohup) inherits SIGINT ignored, and
+    so would every child it starts: a Ctrl-C test there would test nothing. An ignored signal is
+    inherited across exec, a handled one comes back as the default."""
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)
+
+
 def _start(*args, own_group: bool = False) -> subprocess.Popen:
     env = dict(os.environ, MUJOCO_GL="egl", OMP_NUM_THREADS="1")
     return subprocess.Popen([sys.executable, "-m", "fewt_policy.cli", *args], env=env, start_new_session=own_group,
@@ -88,7 +100,7 @@ def test_killed_training_resumes_with_the_same_losses(tmp_path, moment):
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
-def test_stopped_training_saves_the_step_it_reached(tmp_path, signum):
+def test_stopped_training_saves_the_step_it_reached(tmp_path, signum, ctrl_c_as_in_a_terminal):
     from fewt_policy.train import load_checkpoint
 
     data = write_episodes(tmp_path / "data", n=3)
@@ -119,7 +131,7 @@ def test_stopped_training_saves_the_step_it_reached(tmp_path, signum):
         assert _losses(part) == _losses(full)
 
 
-def test_a_signal_during_training_is_held_until_the_step_ends_then_delivered():
+def test_a_signal_during_training_is_held_until_the_step_ends_then_delivered(ctrl_c_as_in_a_terminal):
     from fewt_policy.train import _StopOnSignal
 
     before = signal.getsignal(signal.SIGINT)
@@ -134,6 +146,24 @@ def test_a_signal_during_training_is_held_until_the_step_ends_then_delivered():
         with pytest.raises(KeyboardInterrupt):  # a second Ctrl-C is not held
             signal.raise_signal(signal.SIGINT)
     assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_a_signal_the_process_ignores_stays_ignored_during_training():
+    """Under ``nohup`` or ``cmd &`` SIGINT comes ignored: the run must not stop on it (and then end
+    with exit status 0 as if it had finished all its steps)."""
+    from fewt_policy.train import _StopOnSignal
+
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with _StopOnSignal() as stop:
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            assert signal.getsignal(signal.SIGTERM) is not signal.SIG_IGN  # the other one is still held
+            signal.raise_signal(signal.SIGINT)
+            assert stop.signum is None
+            stop.deliver()
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, before)
 
 
 def test_killed_recording_resumes_without_partial_files(tmp_path):
