@@ -57,8 +57,9 @@ there. At 240x320 a step costs about 3x one at 120x160 there (1226 against 398 m
 step of ``act`` at each size; its convolutions run near the two cores' AVX2 peak:
 ``bench_train_step.py --profile``), and a study cell trains at 1.12-1.13 s per step (1.32 on average
 over act's first 6450 steps, the host slowing later; 1.70 over fe_ema_act's first 3604 on a slower
-host of the same kind, 2026-12-19), 3.7-5.7 hours for 12k steps: longer than one session, so a
-240x320 cell lands only where a later session keeps the machine and its checkpoint.
+host of the same kind, 2026-12-19; 1.83 over fewt's steps 31-2256 there, 2026-12-20), 3.7-6.1
+hours for 12k steps: longer than one session, so a 240x320 cell lands only where a later session
+keeps the machine and its checkpoint.
 A cell that ``benchmarks/cpu_recipe.py`` already ran (TransferCube ``act`` and ``fewt``, seed 0) is
 imported from its committed result JSON when its weights are not on the machine
 (``import_recipe_result``).
