@@ -22,7 +22,7 @@ pytestmark = pytest.mark.slow
 def ctrl_c_as_in_a_terminal():
     """SIGINT raises KeyboardInterrupt here and in the children started meanwhile, as in a terminal.
 
-    A test process started in the background (``make test &``, nohup) inherits SIGINT ignored, and
+    A test process started in the background (``make test &`` in a script) inherits SIGINT ignored, and
     so would every child it starts: a Ctrl-C test there would test nothing. An ignored signal is
     inherited across exec, a handled one comes back as the default."""
     before = signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -149,7 +149,7 @@ def test_a_signal_during_training_is_held_until_the_step_ends_then_delivered(ctr
 
 
 def test_a_signal_the_process_ignores_stays_ignored_during_training():
-    """Under ``nohup`` or ``cmd &`` SIGINT comes ignored: the run must not stop on it (and then end
+    """Under ``cmd &`` in a script SIGINT comes ignored: the run must not stop on it (and then end
     with exit status 0 as if it had finished all its steps)."""
     from fewt_policy.train import _StopOnSignal
 
