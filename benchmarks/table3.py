@@ -59,7 +59,8 @@ step of ``act`` at each size; its convolutions run near the two cores' AVX2 peak
 over act's first 6450 steps, the host slowing later; 1.70 over fe_ema_act's first 3604 on a slower
 host of the same kind, 2026-12-19; 1.83 over fewt's steps 31-2256 there, 2026-12-20), 3.7-6.1
 hours for 12k steps: longer than one session, so a 240x320 cell lands only where a later session
-keeps the machine and its checkpoint.
+keeps the machine and its checkpoint. The three 240x320 cells trained in 282, 309 and 340 minutes
+in all (``act``, ``fe_ema_act``, ``fewt``; 1.41-1.70 s per step on average) and rolled out in 5-6.
 A cell that ``benchmarks/cpu_recipe.py`` already ran (TransferCube ``act`` and ``fewt``, seed 0) is
 imported from its committed result JSON when its weights are not on the machine
 (``import_recipe_result``).

@@ -383,9 +383,10 @@ class _StopOnSignal:
     ``deliver()`` restores the previous handlers and, if a signal came, raises it again so that it
     takes its usual course once the run is saved. A second signal of the same kind before then is
     not deferred: it goes to the previous handler at once (a user pressing Ctrl-C twice means it).
-    A signal the process was started with ignored (``cmd &`` in a non-interactive shell starts it with
-    SIGINT ignored) stays ignored: the run does not stop on it, rather than stopping early and ending as if it
-    had finished. Only the main thread can own signal handlers; elsewhere this does nothing.
+    A signal the process was started with ignored (``cmd &`` in a non-interactive shell starts it
+    with SIGINT ignored) stays ignored: the run does not stop on it, rather than stopping early and
+    ending as if it had finished. Only the main thread can own signal handlers; elsewhere this does
+    nothing.
     """
 
     SIGNALS = (signal.SIGTERM, signal.SIGINT)
