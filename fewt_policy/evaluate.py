@@ -13,7 +13,6 @@ import logging
 import math
 import os
 import time
-from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -24,7 +23,6 @@ import torch
 from sim_tasks.atomic import atomic_write_text
 
 from .checkpoint import file_sha256
-from .constants import IMAGES, IMU, QPOS
 
 logger = logging.getLogger(__name__)
 
@@ -94,17 +92,6 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def _obs_to_batch(obs: dict, cameras: Sequence[str], use_imu: bool) -> dict[str, torch.Tensor]:
-    images = np.stack([obs["images"][c] for c in cameras])  # (N, H, W, 3) uint8
-    batch = {
-        QPOS: torch.as_tensor(obs["qpos"], dtype=torch.float32)[None],
-        IMAGES: torch.from_numpy(images).permute(0, 3, 1, 2).float().div_(255.0)[None],
-    }
-    if use_imu:
-        batch[IMU] = torch.as_tensor(obs["imu"], dtype=torch.float32)[None]
-    return batch
-
-
 def rollout(policy, task: str, seed: int, film: bool = False) -> dict[str, Any]:
     """Run one episode of ``policy`` in ``task``; returns the stages, rewards and (optionally) frames."""
     from sim_tasks import make_env
@@ -118,7 +105,7 @@ def rollout(policy, task: str, seed: int, film: bool = False) -> dict[str, Any]:
         for _ in range(env.task.episode_len):
             if film:
                 frames.append(obs["images"][cfg.cameras[0]])
-            action = policy.select_action(_obs_to_batch(obs, cfg.cameras, cfg.use_imu))[0].cpu().numpy()
+            action = policy.select_action(obs)[0].cpu().numpy()
             obs, reward, terminated, _, info = env.step(action.astype(np.float64))
             rewards.append(reward)
             if terminated:

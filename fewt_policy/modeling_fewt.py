@@ -38,6 +38,7 @@ from freqattn import EMA, FEEMA, TSDWT, insert_block
 
 from .configuration_fewt import FEWTConfig
 from .constants import ACTIONS, IMAGENET_MEAN, IMAGENET_STD, IMAGES, IMU, IS_PAD, QPOS, STD_CLIP
+from .observation import check_image_tensor, to_policy_batch
 
 logger = logging.getLogger(__name__)
 
@@ -488,6 +489,10 @@ class FEWTPolicy(nn.Module):
         missing = [k for k in required if k not in batch]
         if missing:
             raise ValueError(f"batch is missing keys {missing}; it has {sorted(batch)}")
+        for key in required:  # the type first: a numpy array has no .dim()
+            if not isinstance(batch[key], torch.Tensor):
+                raise TypeError(f"batch[{key!r}] must be a torch.Tensor; got {type(batch[key]).__name__}"
+                                + ("" if training else " (select_action takes numpy: fewt_policy.observation)"))
         b = batch[QPOS].shape[0] if batch[QPOS].dim() > 0 else -1
         expected = {
             QPOS: (b, c.state_dim),
@@ -502,8 +507,6 @@ class FEWTPolicy(nn.Module):
         }
         for key in required:
             value = batch[key]
-            if not isinstance(value, torch.Tensor):
-                raise ValueError(f"batch[{key!r}] must be a torch.Tensor; got {type(value).__name__}")
             if tuple(value.shape) != expected[key]:
                 raise ValueError(
                     f"batch[{key!r}] has shape {tuple(value.shape)}; expected {expected[key]} {names[key]} "
@@ -514,6 +517,7 @@ class FEWTPolicy(nn.Module):
                     raise ValueError(f"batch['is_pad'] must be bool; got {value.dtype}")
             elif not torch.isfinite(value).all():
                 raise ValueError(f"batch[{key!r}] contains non-finite values (NaN or inf)")
+        check_image_tensor(batch[IMAGES], "batch['images']")
 
     # -- training -----------------------------------------------------------------------------
 
@@ -558,11 +562,22 @@ class FEWTPolicy(nn.Module):
         coeff = self.config.temporal_ensemble_coeff
         self._ensembler = TemporalEnsembler(coeff, self.config.chunk_size) if coeff is not None else None
 
+    def prepare_observation(self, obs: Mapping[str, object]) -> dict[str, torch.Tensor]:
+        """An observation in the input contract (:mod:`fewt_policy.observation`) as a checked batch.
+
+        numpy or torch, batched or not, uint8 images (scaled by 1/255) or float images in [0, 1], a
+        camera mapping in HWC or CHW or one ``(B, N, 3, H, W)`` array; returns float32 tensors on the
+        policy's device, ``qpos (B, S)``, ``images (B, N, 3, H, W)`` in [0, 1] (and ``imu (B, D)``).
+        """
+        batch = to_policy_batch(obs, self.config, device=self.qpos_mean.device)
+        self.validate(batch, training=False)
+        return batch
+
     @torch.inference_mode()
-    def predict_action_chunk(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        """Predict the chunk ``(B, K, A)`` in environment units, with z = 0."""
-        self.validate(obs, training=False)
-        return self._chunk(obs)
+    def predict_action_chunk(self, obs: Mapping[str, object]) -> torch.Tensor:
+        """The chunk ``(B, K, A)`` in environment units, with z = 0, for an observation in the input
+        contract (:meth:`prepare_observation`)."""
+        return self._chunk(self.prepare_observation(obs))
 
     def _chunk(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """z = 0, normalised inputs, denormalised chunk ``(B, K, A)``: the inference path, unchecked."""
@@ -571,8 +586,14 @@ class FEWTPolicy(nn.Module):
         return pred * self.actions_std + self.actions_mean
 
     @torch.inference_mode()
-    def select_action(self, obs: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        """The next action ``(B, A)``: from the chunk queue, or temporally ensembled every step."""
+    def select_action(self, obs: Mapping[str, object]) -> torch.Tensor:
+        """The next action ``(B, A)`` in environment units: from the chunk queue, or temporally ensembled
+        every step.
+
+        ``obs`` follows the input contract (:mod:`fewt_policy.observation`): an environment
+        observation as it comes (numpy, uint8 ``(H, W, 3)`` per camera), or torch tensors; a float
+        image outside [0, 1] is refused. The batch axis of the result is there even when ``obs`` has none.
+        """
         if self._ensembler is not None:
             return self._ensembler.update(self.predict_action_chunk(obs))
         if not self._queue:
