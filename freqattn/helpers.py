@@ -10,7 +10,7 @@ from torch import nn
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["check_rank", "check_divisible", "check_min_size", "insert_block", "replace_attn", "factory_kwargs",
+__all__ = ["check_rank", "check_min_size", "insert_block", "replace_attn", "factory_kwargs",
            "TIMM_IGNORED_KWARGS"]
 
 
@@ -26,19 +26,6 @@ def check_rank(x: torch.Tensor, rank: int, name: str, layout: str) -> None:
     if x.dim() != rank:
         raise ValueError(
             f"{name} expects a {rank}-D tensor {layout}; got a {x.dim()}-D tensor of shape {tuple(x.shape)}"
-        )
-
-
-def check_divisible(channels: int, factor: int, name: str) -> None:
-    """Raise a ValueError unless ``channels`` is a positive multiple of ``factor``."""
-    if not isinstance(channels, int) or channels <= 0:
-        raise ValueError(f"{name}: channels must be a positive int; got {channels!r}")
-    if not isinstance(factor, int) or factor <= 0:
-        raise ValueError(f"{name}: factor must be a positive int; got {factor!r}")
-    if channels % factor != 0:
-        raise ValueError(
-            f"{name}: channels={channels} is not divisible by factor={factor}; "
-            f"choose a factor that divides {channels}"
         )
 
 

@@ -159,14 +159,17 @@ def _extension_index(n: int, left: int, right: int, mode: str) -> tuple[np.ndarr
 
 def _extend(x: torch.Tensor, dim: int, left: int, right: int, mode: str) -> torch.Tensor:
     """Extend ``x`` along ``dim`` by ``left``/``right`` samples with pywt's extension ``mode``."""
-    if left == 0 and right == 0:
+    tracing = torch.compiler.is_compiling()
+    # Note: while tracing (torch.export, ONNX, torch.compile) the zero pad is always emitted, so that an
+    # exported graph with a symbolic size pads odd sizes: the shortcut would fix the parity at export.
+    if not tracing and left == 0 and right == 0:
         return x
     n = x.shape[dim]
     if mode == "zero" and left <= n and right <= n:
         pad = [0, 0] * (x.dim() - 1 - (dim % x.dim())) + [left, right]
         return F.pad(x, pad)
     # Not cached while tracing (torch.compile traces the numpy instead; no lru_cache warning).
-    lookup = _extension_index.__wrapped__ if torch.compiler.is_compiling() else _extension_index
+    lookup = _extension_index.__wrapped__ if tracing else _extension_index
     index, zero_fill = lookup(n, left, right, mode)
     if zero_fill:
         x = torch.cat([x, x.new_zeros(x.shape[:dim % x.dim()] + (1,) + x.shape[dim % x.dim() + 1 :])], dim=dim)

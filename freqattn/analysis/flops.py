@@ -38,6 +38,16 @@ def _numel_out(scale: float = 1.0):
     return handle
 
 
+def _numel_in(inputs: list[Any], outputs: list[Any]) -> float:
+    """A reduction (``mean``, ``sum``): one flop per input element, as fvcore counts average pooling."""
+    from fvcore.nn.jit_handles import get_shape
+
+    n = 1
+    for s in get_shape(inputs[0]) or []:
+        n *= s
+    return float(n)
+
+
 def _zero(inputs: list[Any], outputs: list[Any]) -> float:
     return 0.0
 
@@ -56,11 +66,12 @@ def _sdpa(inputs: list[Any], outputs: list[Any]) -> float:
 
 
 # Elementwise operators counted at one flop per output element (softmax: exp, sum, divide, max and
-# subtract: five). Data movement (index_select, pad, roll, stack, ...) is free.
+# subtract: five); reductions (mean, sum) at one per input element (_numel_in). Data movement
+# (index_select, pad, roll, stack, ...) is free.
 _ELEMENTWISE = (
     "aten::add", "aten::add_", "aten::sub", "aten::sub_", "aten::mul", "aten::mul_", "aten::div", "aten::div_",
     "aten::rsub", "aten::sigmoid", "aten::sigmoid_", "aten::tanh", "aten::exp", "aten::gelu", "aten::silu",
-    "aten::relu", "aten::relu_", "aten::hardtanh", "aten::hardtanh_", "aten::neg", "aten::sum", "aten::mean",
+    "aten::relu", "aten::relu_", "aten::hardtanh", "aten::hardtanh_", "aten::neg",
     "aten::sqrt", "aten::rsqrt", "aten::pow", "aten::abs", "aten::clamp", "aten::clamp_min", "aten::sin", "aten::cos",
     "aten::upsample_linear1d", "aten::adaptive_avg_pool1d", "aten::max_pool2d", "aten::avg_pool2d",
     "aten::scaled_dot_product_attention_math",
@@ -79,6 +90,7 @@ def extra_handles() -> dict[str, Any]:
     handles["aten::softmax"] = _numel_out(5.0)
     handles["aten::_softmax"] = _numel_out(5.0)
     handles["aten::scaled_dot_product_attention"] = _sdpa
+    handles["aten::mean"] = handles["aten::sum"] = _numel_in
     handles.update(dict.fromkeys(_FREE, _zero))
     return handles
 

@@ -35,8 +35,20 @@ def test_ema_reference_count_and_feema_table1_delta():
     assert round(60.7566 + 5489e-6, 4) == 60.7621
 
 
+@pytest.mark.parametrize(("channels", "factor", "groups"), [
+    (512, 32, 32), (64, 32, 32), (100, 32, 25), (24, 32, 24), (8, 32, 8), (48, 32, 24), (7, 32, 7), (97, 32, 1),
+])
+def test_group_count_is_the_factor_where_it_divides_else_the_largest_divisor_below(channels, factor, groups):
+    for block in ATTN_2D:
+        m = block(channels, factor)
+        assert m.groups == groups and channels % groups == 0
+        assert m(torch.randn(2, channels, 5, 6)).shape == (2, channels, 5, 6)
+    cg = channels // groups
+    assert n_params(fa.EMA(channels, factor)) == 10 * cg**2 + 4 * cg
+
+
 @pytest.mark.parametrize("block", ATTN_2D)
-@pytest.mark.parametrize("size", [(15, 20), (7, 9), (2, 2)])
+@pytest.mark.parametrize("size", [(15, 20), (7, 9), (2, 2), (1, 1), (1, 8), (3, 1)])
 def test_attention_preserves_shape_and_backprops(block, size):
     m = block(64, factor=8)
     x = torch.randn(2, 64, *size, requires_grad=True)
@@ -212,12 +224,11 @@ def test_insert_block_after_sequential_and_leaf():
 @pytest.mark.parametrize(
     "call, match",
     [
-        (lambda: fa.EMA(100, factor=32), "channels=100 is not divisible by factor=32"),
         (lambda: fa.FEEMA(64, factor=0), "factor must be a positive int"),
+        (lambda: fa.EMA(0), "channels must be a positive int; got 0"),
         (lambda: fa.FEEMA(64, factor=8, freq_groups=3), "freq_groups=3"),
         (lambda: fa.EMA(64)(torch.randn(64, 8, 8)), r"4-D tensor \(B, C, H, W\); got a 3-D"),
         (lambda: fa.EMA(64)(torch.randn(1, 32, 8, 8)), "built for 64 channels"),
-        (lambda: fa.FEEMA(64)(torch.randn(1, 64, 1, 8)), r"at least 2 per axis; got \(1, 8\)"),
         (lambda: fa.WaveletDownsample(8)(torch.randn(1, 8, 1, 1)), "at least 2"),
         (lambda: fa.WaveletDownsample(8, stride=1), "stride must be 2"),
         (lambda: fa.TSDWT(16)(torch.randn(2, 16)), r"\(B, L, C\)"),
@@ -231,17 +242,39 @@ def test_bad_input_raises(call, match):
         call()
 
 
+def _randomised(m):
+    with torch.no_grad():  # FE-EMA's alpha gate and TS-DWT's gate start neutral; make them matter
+        for p in m.parameters():
+            p.add_(0.1 * torch.randn(p.shape))
+    return m.eval()
+
+
+# (block, example input, dynamic axes, two other inputs); every spatial / sequence axis is symbolic
+ONNX_CASES = {
+    "ema": (lambda: fa.EMA(64), (2, 64, 16, 20), (0, 2, 3), [(3, 64, 32, 40), (1, 64, 7, 9)]),
+    "fe_ema": (lambda: fa.FEEMA(64), (2, 64, 16, 20), (0, 2, 3), [(3, 64, 32, 40), (1, 64, 7, 9)]),
+    "hwd": (lambda: fa.WaveletDownsample(8, 16), (2, 8, 16, 20), (0, 2, 3), [(3, 8, 32, 40), (1, 8, 7, 9)]),
+    "dwt2d_db2": (lambda: fa.DWT2d("db2"), (2, 8, 16, 20), (0, 2, 3), [(3, 8, 32, 40), (1, 8, 7, 9)]),
+    "ts_dwt": (lambda: fa.TSDWT(16), (2, 20, 16), (0, 1), [(3, 40, 16), (1, 7, 16)]),
+    "fecam": (lambda: fa.FECAM(20), (2, 7, 20), (0, 1), [(3, 9, 20), (1, 3, 20)]),  # L is fixed by the block
+}
+
+
 @pytest.mark.slow
-def test_feema_onnx_export_matches_onnxruntime(tmp_path):
+@pytest.mark.parametrize("name", sorted(ONNX_CASES))
+def test_onnx_export_with_dynamic_sizes_matches_eager_at_other_sizes(tmp_path, name):
     ort = pytest.importorskip("onnxruntime")
-    m = fa.FEEMA(64, factor=8).eval()
-    nn.init.normal_(m.alpha_fc.weight, std=0.1)
-    x = torch.randn(2, 64, 15, 20)
-    path = tmp_path / "feema.onnx"
-    torch.onnx.export(m, (x,), str(path), opset_version=17)
+    build, shape, axes, others = ONNX_CASES[name]
+    m = _randomised(build())
+    path = tmp_path / f"{name}.onnx"
+    dims = {a: torch.export.Dim(f"d{a}") for a in axes}
+    torch.onnx.export(m, (torch.randn(shape),), str(path), dynamo=True, dynamic_shapes=(dims,), verbose=False)
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    (out,) = sess.run(None, {sess.get_inputs()[0].name: x.numpy()})
-    np.testing.assert_allclose(m(x).detach().numpy(), out, atol=1e-5, rtol=0)
+    for other in others:
+        x = torch.randn(other)
+        (out,) = sess.run(None, {sess.get_inputs()[0].name: x.numpy()})
+        with torch.no_grad():
+            np.testing.assert_allclose(out, m(x).numpy(), atol=1e-5, rtol=0)
 
 
 @pytest.mark.slow
@@ -265,9 +298,9 @@ def test_tsdwt_compiles_as_one_graph_and_matches_eager():
 def test_blocks_take_the_keywords_timm_families_pass(block):
     timm = pytest.importorskip("timm")
     x = torch.randn(1, 3, 64, 64)
-    # EfficientNet builds se_layer(chs, act_layer=..., device=..., dtype=...); channel counts must divide
-    # the groups, so the factor is chosen per model.
-    eff = timm.create_model("efficientnet_b0", num_classes=0, se_layer=functools.partial(block, factor=8))
+    # EfficientNet builds se_layer(chs, act_layer=..., device=..., dtype=...), and probes it first with
+    # se_layer(8, rd_ratio=1.0): the default factor must build at any channel count.
+    eff = timm.create_model("efficientnet_b0", num_classes=0, se_layer=block)
     assert isinstance(eff.blocks[1][0].se, block)
     eff(x).sum().backward()
     m = block(64, factor=8, act_layer=torch.nn.SiLU, rd_channels=16, device="cpu", dtype=torch.float64)

@@ -8,12 +8,15 @@ SE-ResNeXt                the same hook, replacing its SE module
 EfficientNet              ``se_layer=B`` (passes ``act_layer``, ``device``, ``dtype``)
 RegNetY                   SE is hard-wired: :func:`freqattn.replace_attn` swaps it
 ByobNet                   ``ByoModelCfg(attn_layer=B)`` (passes ``act_layer``)
+MobileNetV3               ``se_layer=B`` raises in timm: :func:`freqattn.replace_attn` swaps its SqueezeExcite
 ConvNeXt                  no hook: :func:`freqattn.insert_block` after a stage
 ========================  ==============================================================
+
+Every block is built with its default constructor (the paper's ``factor=32``, which adapts where it does
+not divide the channels), as a user would write it.
 """
 
 import dataclasses
-import functools
 
 import pytest
 import torch
@@ -60,6 +63,15 @@ def _byobnet(block):
     return ByobNet(cfg, num_classes=4, zero_init_last=False), block
 
 
+def _mobilenetv3(block):
+    from timm.models._efficientnet_blocks import SqueezeExcite
+
+    model = timm.create_model("mobilenetv3_small_100", num_classes=4)
+    names = fa.replace_attn(model, SqueezeExcite, block)
+    assert len(names) == 9 and not any(isinstance(m, SqueezeExcite) for m in model.modules())
+    return model, block
+
+
 def _convnext(block):
     model = timm.create_model("convnext_atto", num_classes=4)
     fa.insert_block(model, "stages.2", block(160))
@@ -67,14 +79,13 @@ def _convnext(block):
 
 
 FAMILIES = {"resnet": _resnet, "seresnext": _seresnext, "efficientnet": _efficientnet, "regnety": _regnety,
-            "byobnet": _byobnet, "convnext": _convnext}
-BLOCKS = {"ema": functools.partial(fa.EMA, factor=8), "fe_ema": functools.partial(fa.FEEMA, factor=8)}
+            "byobnet": _byobnet, "mobilenetv3": _mobilenetv3, "convnext": _convnext}
+BLOCKS = {"ema": fa.EMA, "fe_ema": fa.FEEMA}
 
 
 def _build(family, block_name):
     torch.manual_seed(0)
-    model, block = FAMILIES[family](BLOCKS[block_name])
-    cls = block.func
+    model, cls = FAMILIES[family](BLOCKS[block_name])
     n = sum(isinstance(m, cls) for m in model.modules())
     assert n > 0, f"{family}: no {cls.__name__} was built"
     return model
@@ -88,7 +99,7 @@ def test_forward_backward_every_block_learns(family, block_name):
     out = model(x)
     assert out.shape == (2, 4) and torch.isfinite(out).all()
     out.square().sum().backward()
-    cls = BLOCKS[block_name].func
+    cls = BLOCKS[block_name]
     for name, m in model.named_modules():
         if isinstance(m, cls):
             grads = [p.grad for p in m.parameters()]
@@ -132,6 +143,18 @@ def test_torch_compile_each_block_as_its_family_built_it(family):
     torch._dynamo.reset()  # each shape recompiles FEEMA.forward: stay clear of dynamo's recompile limit
     for block, x in picked:
         _compile_matches_eager(block, x)
+
+
+@pytest.mark.parametrize("block_name", sorted(BLOCKS))
+def test_resnet_whose_last_stage_is_1x1(block_name):
+    # 32x32 images leave ResNet's layer4 at 1x1, where SE works: so must the frequency blocks
+    model = _build("resnet", block_name).train()
+    seen = []
+    model.layer4[-1].se.register_forward_pre_hook(lambda m, args: seen.append(tuple(args[0].shape[-2:])))
+    out = model(torch.randn(2, 3, 32, 32))
+    out.square().sum().backward()
+    assert seen == [(1, 1)] and torch.isfinite(out).all()
+    assert all(p.grad is not None for p in model.layer4[-1].se.parameters())
 
 
 def test_replace_attn_errors_name_the_problem():
