@@ -29,14 +29,30 @@ class UsageError(ValueError):
     """A command-line value that cannot work (exit code 2); raised before anything starts."""
 
 
+def show_value(value: object) -> str:
+    """A default as the user would type it: ``480x640`` for a size, ``top left_wrist`` for a list."""
+    if isinstance(value, (tuple, list)):
+        if len(value) == 2 and all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+            return f"{value[0]}x{value[1]}"
+        return " ".join(str(v) for v in value)
+    return str(value)
+
+
 class _Help(argparse.HelpFormatter):
-    """Shows an option's default when it has one (not for required options, flags or None)."""
+    """Shows an option's default in the user's syntax when it has one (not for required options, plain
+    flags or None, whose help says what happens)."""
 
     def _get_help_string(self, action: argparse.Action) -> str:
-        text = action.help or ""
-        if action.required or action.default in (None, False, argparse.SUPPRESS) or "default" in text:
+        text = (action.help or "").replace("%", "%%") if action.help is not argparse.SUPPRESS else action.help
+        default = action.default
+        if (action.required or default is None or default is argparse.SUPPRESS or "default" in text
+                or (default is False and action.nargs == 0)):
             return text
-        return f"{text} (default: %(default)s)".strip()
+        if isinstance(action, argparse.BooleanOptionalAction):
+            shown = action.option_strings[0] if default else action.option_strings[1]
+        else:
+            shown = show_value(default)
+        return f"{text} (default: {shown.replace('%', '%%')})".strip()
 
 
 class _Parser(argparse.ArgumentParser):
@@ -68,11 +84,11 @@ def _options(p: argparse.ArgumentParser, config_cls: type, **specs: dict) -> Non
     dataclasses are thus the only owner of every default.
     """
     fields = {f.name: f for f in dataclasses.fields(config_cls)}
-    docs = dict(re.findall(r"^\s{8}(\w+): (.+)$", config_cls.__doc__ or "", flags=re.M))  # Google-style Args
+    docs = field_docs(config_cls)
     for name, spec in specs.items():
         f = fields[name]  # a KeyError here is a typo in this file
         spec = dict(spec)
-        spec.setdefault("help", docs.get(name, "").replace("%", "%%").replace("``", ""))
+        spec.setdefault("help", docs.get(name, ""))
         flags = spec.pop("flags", None) or ["--" + name.replace("_", "-")]
         if f.default is not dataclasses.MISSING:
             spec.setdefault("default", f.default)
@@ -81,6 +97,15 @@ def _options(p: argparse.ArgumentParser, config_cls: type, **specs: dict) -> Non
         else:
             spec.setdefault("required", True)
         p.add_argument(*flags, dest=name, **spec)
+
+
+def field_docs(config_cls: type) -> dict[str, str]:
+    """The Google-style ``Args:`` entries of a dataclass docstring, continuation lines joined."""
+    docs: dict[str, str] = {}
+    for name, first, rest in re.findall(r"^ {8}(\w+): (.*)\n((?: {12,}.*\n)*)", (config_cls.__doc__ or "") + "\n",
+                                        flags=re.M):
+        docs[name] = " ".join([first.strip(), *(line.strip() for line in rest.splitlines())]).replace("``", "")
+    return docs
 
 
 def _config(config_cls: type, args: argparse.Namespace, **extra):
@@ -101,9 +126,18 @@ def parse_size(text: str) -> tuple[int, int]:
     return h, w
 
 
+# The loggers whose INFO lines the command line shows; everything else (onnx_ir's passes, PyOpenGL's
+# accelerate notice, ...) shows from WARNING up, or everything with -v.
+OWN_LOGGERS = ("fewt", "fewt_policy", "freqattn", "sim_tasks")
+
+
 def init_logging(verbose: bool = False) -> None:
-    """Configure logging once, for the command line."""
-    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    """Configure logging once, for the command line: INFO from our own loggers, WARNING from the rest."""
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    if not verbose:
+        for name in OWN_LOGGERS:
+            logging.getLogger(name).setLevel(logging.INFO)
 
 
 def _cmd_blocks(args: argparse.Namespace) -> int:
@@ -135,12 +169,11 @@ def parse_override(text: str) -> tuple[str, object]:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from .train import TrainConfig, train
+    from .train import TrainConfig, format_summary, train
 
     cfg = _config(TrainConfig, args, overrides=dict(args.set or []))
     _checked(cfg.policy_config)  # an unknown or invalid --set fails here, before anything starts
-    summary = train(cfg)
-    logging.getLogger("fewt").info("done: %s", summary)
+    print(format_summary(train(cfg)))
     return 0
 
 
@@ -179,6 +212,10 @@ def _cmd_export(args: argparse.Namespace) -> int:
     cfg = _config(ExportConfig, args)
     result = export(cfg)
     diff = f"; onnxruntime max |diff| vs torch {result['max_abs_diff']:.2g}" if "max_abs_diff" in result else ""
+    if result["dynamic_image_size"]:
+        h, w = result["min_image_size"]
+        sizes = ", ".join(f"{a}x{b}" for a, b in result.get("checked_sizes", []))
+        diff += f" at {sizes}; image size dynamic from {h}x{w} up"
     print(f"{result['path']}: inputs {', '.join(result['inputs'])} -> actions (B, {result['chunk'][0]}, "
           f"{result['chunk'][1]}){diff}")
     return 0
@@ -194,11 +231,13 @@ def _cmd_convert(args: argparse.Namespace) -> int:
 
 def _cmd_flops(args: argparse.Namespace) -> int:
     from .analysis.flops_table import format_cost_table, policy_costs, write_cost_tables
+    from .presets import make_config
 
-    rows = policy_costs(args.presets, args.image_size, args.scale)
-    print(format_cost_table(rows, args.image_size))
+    size = args.image_size or _checked(lambda: make_config(args.presets[0], args.scale)).image_size
+    rows = policy_costs(args.presets, size, args.scale)
+    print(format_cost_table(rows, size))
     if args.out:
-        paths = write_cost_tables(rows, args.image_size, args.out)
+        paths = write_cost_tables(rows, size, args.out)
         print("written:", ", ".join(paths.values()))
     return 0
 
@@ -253,10 +292,10 @@ def _cmd_quickstart(args: argparse.Namespace) -> int:
 
 def _add_blocks(sub) -> None:
     p = sub.add_parser("blocks", help="params, FLOPs and CPU latency of each block inside a timm ResNet18")
-    p.add_argument("--image-size", type=parse_size, default=(120, 160), help="HxW (default 120x160)")
-    p.add_argument("--batch-size", type=int, default=1)
+    p.add_argument("--image-size", type=parse_size, default=(120, 160), help="input HxW of the ResNet18")
+    p.add_argument("--batch-size", type=int, default=1, help="images per timed forward pass")
     p.add_argument("--repeats", type=int, default=5, help="timed repetitions per measurement")
-    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch default)")
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's own default)")
     p.set_defaults(func=_cmd_blocks)
 
 
@@ -274,9 +313,11 @@ def _add_train(sub) -> None:
              schedule_steps=dict(type=int, help="lay the lr schedule out over this many steps and stop after "
                                  "--steps of it (default: --steps)"),
              out={}, seed=dict(type=int),
-             batch_size=dict(type=int), val_every=dict(type=int), save_every=dict(type=int),
+             batch_size=dict(type=int, help="per-process batch size (default: the policy config's)"),
+             val_every=dict(type=int), save_every=dict(type=int),
              val_fraction=dict(type=float, help="episodes held out for the validation loss (default: the recipe's)"),
-             keep_every=dict(type=int, help="also keep OUT/step_<n>.safetensors every N steps"),
+             keep_every=dict(type=int, help="also keep OUT/step_<n>.safetensors every N steps "
+                             "(default: only best and last)"),
              log_every=dict(type=int), num_workers=dict(flags=["--workers"], type=int, help="DataLoader workers"),
              bf16=dict(action=argparse.BooleanOptionalAction,
                        help="bfloat16 autocast (default: the scale's recipe, where the hardware has native bf16)"),
@@ -287,7 +328,8 @@ def _add_train(sub) -> None:
              overwrite=dict(action="store_true", help="start again in an OUT that holds a run, replacing it "
                             "(without this or --resume such an OUT is refused)"))
     p.add_argument("--set", type=parse_override, action="append", metavar="KEY=VALUE",
-                   help="override a policy config field (JSON value), repeatable")
+                   help="override a policy config field (JSON value), repeatable "
+                   "(default: the preset's and scale's values)")
     p.set_defaults(func=_cmd_train)
 
 
@@ -298,7 +340,7 @@ def _add_record(sub) -> None:
     _options(p, RecordConfig, task={}, episodes=dict(type=int), out={}, cameras=dict(nargs="+"),
              image_size=dict(flags=["--size", "--image-size"], type=parse_size, help="HxW"),
              workers=dict(type=int), compression=dict(type=lambda t: None if t == "none" else t,
-                                                       help="gzip, lzf or none"),
+                                                       help="image compression: gzip, lzf or none (default: none)"),
              seed=dict(type=int, help="first seed to try"))
     p.add_argument("--video", dest="write_video", action="store_true", help="also write OUT/episode_0.mp4")
     p.set_defaults(func=_cmd_record)
@@ -308,7 +350,7 @@ def _add_video(sub) -> None:
     p = sub.add_parser("video", help="write an mp4 or gif of a recorded episode")
     p.add_argument("episode", help="path of an episode_*.hdf5")
     p.add_argument("out", help="output .mp4 or .gif")
-    p.add_argument("--camera", default=None)
+    p.add_argument("--camera", default=None, help="camera to show (default: the episode's first)")
     p.add_argument("--stride", type=int, default=1, help="keep every n-th frame")
     p.set_defaults(func=_cmd_video)
 
@@ -319,12 +361,15 @@ def _add_eval(sub) -> None:
     p = sub.add_parser("eval", help="roll out a checkpoint in a sim task")
     _options(p, EvalConfig, ckpt={}, task={}, episodes=dict(type=int), seed=dict(type=int),
              workers=dict(type=int),
-             video_dir=dict(flags=["--video"], metavar="DIR", help="write an mp4 of the first rollout here"),
-             out=dict(help="JSON result path"),
+             video_dir=dict(flags=["--video"], metavar="DIR",
+                            help="write an mp4 of the first rollout here (default: no video)"),
+             out=dict(help="JSON result path (default: eval_<task>_<seed>.json beside the checkpoint)"),
              temporal_ensemble_coeff=dict(flags=["--temporal-ensemble"], type=float, metavar="K",
-                                          help="temporal ensembling with weights exp(-K i) (ACT: 0.01)"),
+                                          help="temporal ensembling with weights exp(-K i) (ACT: 0.01; "
+                                          "default: the checkpoint's setting)"),
              n_action_steps=dict(flags=["--chunk-queue"], type=int, metavar="N",
-                                 help="chunk queue: execute N actions of each chunk (ACT without ensembling: 100)"))
+                                 help="chunk queue: execute N actions of each chunk (ACT without ensembling: 100; "
+                                 "default: the checkpoint's setting)"))
     p.set_defaults(func=_cmd_eval)
 
 
@@ -334,6 +379,9 @@ def _add_export(sub) -> None:
     p = sub.add_parser("export", help="export a checkpoint's inference graph (z = 0, normalisation inside) to ONNX")
     _options(p, ExportConfig, ckpt={}, out=dict(help="the .onnx file"), opset=dict(type=int),
              tolerance=dict(type=float, help="largest onnxruntime-vs-torch difference accepted"),
+             dynamic_image_size=dict(action=argparse.BooleanOptionalAction, default=False,
+                                     help="symbolic image height and width too (the batch axis always is; "
+                                     "default: --no-dynamic-image-size)"),
              check=dict(action=argparse.BooleanOptionalAction, help="compare onnxruntime with PyTorch"))
     p.set_defaults(func=_cmd_export)
 
@@ -351,31 +399,36 @@ def _add_flops(sub) -> None:
     from .presets import SCALES
 
     p = sub.add_parser("flops", help="parameters and FLOPs per preset (Table I)")
-    p.add_argument("--presets", nargs="+", default=["act", "ema_act", "fe_ema_act", "ts_dwt_act", "fewt"])
-    p.add_argument("--image-size", type=parse_size, default=(480, 640))
-    p.add_argument("--scale", default="full", choices=sorted(SCALES))
-    p.add_argument("--out", default=None, help="directory for flops.md / flops.csv / flops_by_module.csv")
+    p.add_argument("--presets", nargs="+", default=["act", "ema_act", "fe_ema_act", "ts_dwt_act", "fewt"],
+                   help="presets to count; the first is the baseline of the deltas")
+    p.add_argument("--image-size", type=parse_size, default=None,
+                   help="input HxW (default: the scale's, 480x640 for full and 120x160 for cpu)")
+    p.add_argument("--scale", default="full", choices=sorted(SCALES), help="the recipe whose widths are counted")
+    p.add_argument("--out", default=None, help="directory for flops.md / flops.csv / flops_by_module.csv "
+                   "(default: print only)")
     p.set_defaults(func=_cmd_flops)
 
 
 def _add_gradcam(sub) -> None:
     p = sub.add_parser("gradcam", help="Grad-CAM panel of checkpoints on a recorded frame (Fig. 3)")
     p.add_argument("--ckpt", nargs="+", required=True, help="one or two checkpoints (e.g. ACT and FEWT)")
-    p.add_argument("--names", nargs="+", default=None)
+    p.add_argument("--names", nargs="+", default=None,
+                   help="a panel title per checkpoint (default: each checkpoint's run folder)")
     p.add_argument("--episode", required=True, help="an episode_*.hdf5")
-    p.add_argument("--frame", type=int, default=0)
-    p.add_argument("--camera", default="top")
+    p.add_argument("--frame", type=int, default=0, help="time step of the episode to explain")
+    p.add_argument("--camera", default="top", help="which of the policy's cameras to explain")
     p.add_argument("--target", default="first_action", help="'first_action' or a joint index")
-    p.add_argument("--method", default="gradcam", choices=["gradcam", "layercam", "hirescam"])
-    p.add_argument("--out", default="gradcam.png")
+    p.add_argument("--method", default="gradcam", choices=["gradcam", "layercam", "hirescam"],
+                   help="the CAM method (grad-cam's)")
+    p.add_argument("--out", default="gradcam.png", help="the PNG to write")
     p.set_defaults(func=_cmd_gradcam)
 
 
 def _add_plots(sub) -> None:
     p = sub.add_parser("plots", help="training curves, alpha (Fig. 6) and success-rate distributions (Fig. 8)")
-    p.add_argument("--runs", nargs="*", help="run directories, optionally LABEL=DIR")
-    p.add_argument("--evals", nargs="*", help="LABEL=eval.json, repeatable per label")
-    p.add_argument("--out", default=".")
+    p.add_argument("--runs", nargs="*", help="run directories, optionally LABEL=DIR (default: none)")
+    p.add_argument("--evals", nargs="*", help="LABEL=eval.json, repeatable per label (default: none)")
+    p.add_argument("--out", default=".", help="folder for the PNGs")
     p.set_defaults(func=_cmd_plots)
 
 
@@ -393,11 +446,18 @@ _COMMANDS = (_add_blocks, _add_train, _add_record, _add_video, _add_eval, _add_e
              _add_gradcam, _add_plots, _add_quickstart)
 
 
+def _version() -> str:
+    from freqattn import __version__
+
+    return __version__
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``fewt``: one builder per command; config-backed options take their defaults
     from the config dataclasses (:func:`_options`)."""
     parser = _Parser(prog="fewt", description="FEWT / freqattn command line")
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging and tracebacks")
+    parser.add_argument("--version", action="version", version=f"fewt {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for add in _COMMANDS:
         add(sub)

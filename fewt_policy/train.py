@@ -23,6 +23,7 @@ import os
 import random
 import shutil
 import signal
+import sys
 import threading
 import time
 from collections.abc import Mapping
@@ -617,8 +618,8 @@ class _Trainer:
             except StopIteration:
                 return
             info, grad_norm = self._optimise(batch)
+            bar.set_postfix(loss=f"{info['loss']:.3f}", refresh=False)  # refresh=True would redraw every step
             bar.update(1)
-            bar.set_postfix(loss=f"{info['loss']:.3f}")
             self._after_step(info, grad_norm)
             asked = stop.signum is not None
             if self.world > 1:
@@ -653,7 +654,7 @@ class _Trainer:
         self.t0 = time.perf_counter()
         self._last_log = (self.step, self.t0)
         bar = tqdm(total=cfg.steps, initial=self.step, desc="Training", unit="step",
-                   disable=not cfg.progress or self.rank)
+                   disable=not cfg.progress or self.rank, **progress_kwargs())
         with _StopOnSignal() as stop:
             try:
                 self._loop(loader, bar, stop)
@@ -680,3 +681,25 @@ class _Trainer:
 def train(cfg: TrainConfig) -> dict[str, Any]:
     """Run (or resume) a training run; returns a summary (final step, best val loss, paths)."""
     return _Trainer(cfg).run()
+
+
+# A progress bar redraws at most this often when stderr is a file or a pipe (nohup, CI, a scheduler).
+LOG_PROGRESS_SECONDS = 30.0
+
+
+def progress_kwargs(stream=None) -> dict[str, Any]:
+    """tqdm settings for ``stream`` (default stderr): a live bar on a terminal; on a file or pipe one
+    line every :data:`LOG_PROGRESS_SECONDS` instead of one per update."""
+    stream = sys.stderr if stream is None else stream
+    tty = bool(getattr(stream, "isatty", lambda: False)())
+    return {} if tty else {"mininterval": LOG_PROGRESS_SECONDS, "maxinterval": LOG_PROGRESS_SECONDS}
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """One readable line for the end of a run (``fewt train`` prints it)."""
+    best = summary["best_val"]
+    val = (f"best validation loss {best:.4g}" if math.isfinite(best)
+           else "no validation episodes, best = the last weights")
+    return (f"trained to step {summary['step']} in {summary['train_seconds'] / 60:.1f} min on "
+            f"{summary['train_episodes']} episodes ({summary['val_episodes']} for validation); {val}; "
+            f"checkpoints {summary['best']} and {summary['last']}")

@@ -10,7 +10,7 @@ The kernel is registered as two ``torch.library`` ops, ``freqattn::haar_dwt2`` a
 vmap rule, and forward-mode AD through :class:`_HaarTransform`. Eager mode and ``torch.compile``
 (one opaque node) call them for contiguous float32/float64 CPU tensors; the op runs the kernel on
 the real tensors and the same arithmetic in PyTorch ops for anything else. TorchScript tracing
-(fvcore's counting), ONNX export and ``disabled()`` take the plain PyTorch paths, as do other
+(fvcore's counting), ``torch.export`` and ONNX export and ``disabled()`` take the plain PyTorch paths, as do other
 dtypes, devices and channels_last. The library is built with the system C compiler (``$CC``, else
 ``cc``/``gcc``/``clang``; about half a second) into ``$FREQATTN_CACHE_DIR`` (default
 ``~/.cache/freqattn``), written to a temporary file and renamed, so concurrent first uses are safe.
@@ -129,7 +129,8 @@ def usable(x: torch.Tensor) -> bool:
     ONNX export and ``disabled()`` take the plain PyTorch paths instead. ``torch.func`` transforms
     need no check here: the dispatcher unwraps their tensors before the op's kernel sees them.
     """
-    if _disabled or torch.jit.is_tracing() or torch.jit.is_scripting() or torch.onnx.is_in_onnx_export():
+    if (_disabled or torch.jit.is_tracing() or torch.jit.is_scripting() or torch.onnx.is_in_onnx_export()
+            or torch.compiler.is_exporting()):  # an exported program holds only PyTorch operators: portable
         return False
     return x.device.type == "cpu" and x.dtype in _SUFFIX and x.is_contiguous() and available()
 

@@ -101,6 +101,8 @@ def _require(f, path: str, key: str):
 def _open(path: str):
     import h5py
 
+    if not os.path.isfile(path):
+        raise DatasetError(f"{path}: no such episode file" + (" (it is a directory)" if os.path.isdir(path) else ""))
     try:
         return h5py.File(path, "r")
     except (OSError, ValueError) as err:

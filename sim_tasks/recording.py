@@ -184,7 +184,7 @@ def record(cfg: RecordConfig) -> RecordSummary:
         )
     summary.size_bytes = sum(episode_path(out, i).stat().st_size for i in range(cfg.episodes))
     summary.seconds = time.perf_counter() - t0
-    logger.info(summary.format())
+    logger.debug(summary.format())  # the caller shows it (fewt record prints it)
     return summary
 
 
@@ -245,13 +245,18 @@ def write_video(episode_file: str | os.PathLike, out: str | os.PathLike, camera:
     return save_frames(data["images"][camera], out, fps=fps, stride=stride)
 
 
+VIDEO_SUFFIXES = (".mp4", ".gif")
+
+
 def save_frames(frames: np.ndarray, out: str | os.PathLike, fps: int = 50, stride: int = 1) -> Path:
     """Write every ``stride``-th of ``frames`` ``(T, H, W, 3)`` uint8, at real time, as an mp4 or gif
     (by ``out``'s suffix); atomically (temporary file, then rename)."""
     import imageio.v2 as imageio
 
-    frames = list(np.asarray(frames)[::stride])
     out = Path(out)
+    if out.suffix.lower() not in VIDEO_SUFFIXES:
+        raise ValueError(f"a video is written as {' or '.join(VIDEO_SUFFIXES)}; got {str(out)!r}")
+    frames = list(np.asarray(frames)[::stride])
 
     def write(tmp: Path) -> None:
         if out.suffix.lower() == ".gif":

@@ -29,12 +29,15 @@ class PolicyCost:
     uncounted: dict[str, int]
 
 
-def policy_costs(presets: Sequence[str], image_size: tuple[int, int] = (480, 640), scale: str = "full",
+def policy_costs(presets: Sequence[str], image_size: tuple[int, int] | None = None, scale: str = "full",
                  **overrides) -> list[PolicyCost]:
-    """Trainable parameters and inference FLOPs (one camera, batch 1) of each preset."""
+    """Trainable parameters and inference FLOPs (one camera, batch 1) of each preset, at ``image_size``
+    (default: the scale's own, 480x640 for ``full`` and 120x160 for ``cpu``)."""
     rows = []
+    if image_size is not None:
+        overrides["image_size"] = tuple(image_size)
     for name in presets:
-        policy = make_policy(name, scale, image_size=tuple(image_size), **overrides).eval()
+        policy = make_policy(name, scale, **overrides).eval()
         cfg = policy.config
         inputs = (torch.zeros(1, cfg.state_dim), torch.rand(1, len(cfg.cameras), 3, *cfg.image_size))
         if cfg.use_imu:

@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sim_tasks.atomic import atomic_write
+
 from ..modeling_fewt import FEWTPolicy
 
 __all__ = [
@@ -35,14 +37,20 @@ def subplots(*args, figsize=None, **kwargs):
 
 
 def _save(fig, out: str | os.PathLike) -> Path:
-    """Save as PNG; the panel titles and axis labels go into the PNG metadata (read by the tests)."""
+    """Save as PNG, atomically; the panel titles and axis labels go into the PNG metadata (read by the tests).
+
+    ``out`` without a suffix gets ``.png`` (and the returned path says so); another suffix is refused.
+    """
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    if not out.suffix:
+        out = out.with_suffix(".png")
+    if out.suffix.lower() != ".png":
+        raise ValueError(f"figures are written as PNG; got {str(out)!r} (use a .png name)")
     axes = [ax for ax in fig.axes if ax.get_label() != "<colorbar>"]
     description = json.dumps([{"title": ax.get_title(), "xlabel": ax.get_xlabel(), "ylabel": ax.get_ylabel()}
                               for ax in axes])
-    fig.savefig(out, dpi=110, bbox_inches="tight", metadata={"Description": description})
-    return out
+    return atomic_write(out, lambda tmp: fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight",
+                                                     metadata={"Description": description}))
 
 
 def read_metrics(run_dir: str | os.PathLike) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -81,6 +89,7 @@ def plot_training_curves(runs: Mapping[str, str | os.PathLike], out: str | os.Pa
         ax.grid(alpha=0.3)
         ax.legend()
     axes[0].set_yscale("log")
+    axes[2].set_yscale("log")  # the first validations (~100) would flatten the rest to a line at 0
     return _save(fig, out)
 
 

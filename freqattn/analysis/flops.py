@@ -136,7 +136,9 @@ def count_flops(model: nn.Module, inputs: Any, elementwise: bool = True) -> Flop
     Returns:
         A :class:`FlopReport`.
     """
-    from fvcore.nn import FlopCountAnalysis
+    with warnings.catch_warnings():  # fvcore's import scripts a function: torch.jit.script's deprecation
+        warnings.simplefilter("ignore", FutureWarning)
+        from fvcore.nn import FlopCountAnalysis
 
     if not isinstance(inputs, tuple):
         inputs = (inputs,)

@@ -1,0 +1,50 @@
+"""The command line's help: every option says what it does and its default, in the user's syntax."""
+
+import argparse
+import re
+import subprocess
+import sys
+
+import pytest
+
+from fewt_policy.cli import build_parser, show_value
+
+
+def _subcommands():
+    parser = build_parser()
+    (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return sub.choices
+
+
+@pytest.mark.parametrize("command", sorted(_subcommands()))
+def test_every_option_has_help_and_a_default_in_user_syntax(command):
+    parser = _subcommands()[command]
+    text = parser.format_help()
+    assert "%(default)" not in text
+    assert not re.search(r"default: \(", text), f"a default printed as a Python tuple:\n{text}"
+    assert not re.search(r"default: \['", text), f"a default printed as a Python list:\n{text}"
+    for action in parser._actions:
+        if isinstance(action, argparse._HelpAction):
+            continue
+        name = "/".join(action.option_strings) or action.dest
+        assert action.help, f"fewt {command} {name} has no help"
+        flag = action.nargs == 0 and not isinstance(action, argparse.BooleanOptionalAction)
+        if not (action.required or flag or not action.option_strings):
+            shown = parser._get_formatter()._get_help_string(action)
+            assert "default" in shown, f"fewt {command} {name}: no default in its help ({shown!r})"
+
+
+def test_sizes_and_lists_show_as_typed():
+    assert show_value((480, 640)) == "480x640"
+    assert show_value(("top", "left_wrist")) == "top left_wrist"
+    record = _subcommands()["record"].format_help()
+    assert "(default: 480x640)" in record and "(default: top)" in record
+
+
+def test_version():
+    res = subprocess.run([sys.executable, "-m", "fewt_policy.cli", "--version"], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0
+    import freqattn
+
+    assert res.stdout.strip() == f"fewt {freqattn.__version__}"
