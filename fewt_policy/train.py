@@ -203,7 +203,8 @@ def load_policy(path: str | os.PathLike, map_location: str | torch.device = "cpu
 
 def alpha_values(model: torch.nn.Module) -> dict[str, float]:
     """The last-pass alpha of every FE-EMA module of ``model``, by module name."""
-    return {name: float(m.last_alpha) for name, m in model.named_modules() if isinstance(m, FEEMA)}
+    return {name: float(m.last_alpha) for name, m in model.named_modules()
+            if isinstance(m, FEEMA) and m.last_alpha is not None}
 
 
 # ----------------------------------------------------------------------------------------------

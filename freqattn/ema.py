@@ -167,8 +167,8 @@ class FEEMA(_GroupedAttention):
     (EMA: 2,624), i.e. Table I's +0.0055 M (EMA +0.0026 M), and about half of EMA's multiply-adds
     (see ``docs/benchmarks.md``).
 
-    The batch-mean alpha of the last forward pass is kept in the buffer ``last_alpha`` (a detached
-    0-d tensor; NaN before the first call) for logging and plots.
+    The batch-mean alpha of the last forward pass is :attr:`last_alpha` (a detached 0-d tensor, or
+    ``None`` before the first forward pass) for logging and plots.
 
     Any channel count and spatial size works, 1x1 included (the zero-mode DWT of a length-1 axis is
     one coefficient per band, as in pywt).
@@ -204,7 +204,8 @@ class FEEMA(_GroupedAttention):
         self.alpha_fc = nn.Linear(channels, 1, **dd)
         nn.init.zeros_(self.alpha_fc.weight)
         nn.init.zeros_(self.alpha_fc.bias)
-        self.register_buffer("last_alpha", torch.full((), float("nan"), **dd), persistent=False)
+        # NaN until the first forward pass (a buffer, so that compiled and exported graphs may write it)
+        self.register_buffer("_last_alpha", torch.full((), float("nan"), **dd), persistent=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Apply attention to ``x`` of shape ``(B, C, H, W)``; returns the same shape."""
@@ -217,12 +218,17 @@ class FEEMA(_GroupedAttention):
         x_fre = self.idwt(bands, size=(h, w))  # (BG, cg, H, W)
 
         alpha = torch.sigmoid(self.alpha_fc(_gap(x)))  # (B, 1)
-        self.last_alpha.copy_(alpha.detach().mean())
+        self._last_alpha.copy_(alpha.detach().mean())
         alpha = repeat(alpha, "b 1 -> (b g) 1 1 1", g=self.groups)  # (BG, 1, 1, 1)
         x_fused = alpha * x_spatial + (1 - alpha) * x_fre  # Eq. 3
 
         weights = _cross_spatial(x_fused, x_fre, self.softmax)  # (BG, 1, H, W)
         return rearrange(gx * weights.sigmoid(), "(b g) c h w -> b (g c) h w", b=b)
+
+    @property
+    def last_alpha(self) -> torch.Tensor | None:
+        """The batch-mean fusion weight alpha of the last forward pass (detached, 0-d); ``None`` before one."""
+        return None if torch.isnan(self._last_alpha) else self._last_alpha
 
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, wavelet={self.dwt.wavelet!r}"

@@ -90,7 +90,9 @@ class FECAM(nn.Module):
         """Reweight ``x`` of shape ``(B, C, L)``; returns the same shape."""
         check_rank(x, 3, "FECAM", "(B, C, L)")
         if x.shape[-1] != self.seq_len:
-            raise ValueError(f"FECAM was built for seq_len={self.seq_len}; got input of shape {tuple(x.shape)}")
+            hint = ("; the layout is (B, C, L), channels before length: pass x.transpose(1, 2) for a (B, L, C) "
+                    "tensor" if x.shape[1] == self.seq_len else "")
+            raise ValueError(f"FECAM was built for seq_len={self.seq_len}; got input of shape {tuple(x.shape)}{hint}")
         freq = torch.matmul(x, self.dct.t())  # (B, C, L): DCT-II along L
         return x * self.norm(self.fc(freq))
 

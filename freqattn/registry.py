@@ -7,9 +7,10 @@ Kinds (the contract each key keeps):
   (``ema``, ``fe_ema``).
 - ``"downsample"``: ``(B, C, H, W) -> (B, C_out, H/2, W/2)``, built as ``cls(channels, ...)``; for
   timm's ``aa_layer`` or in place of a strided convolution, not an ``attn_layer`` (``hwd``).
-- ``"sequence"``: token or time-series blocks: ``ts_dwt`` maps ``(B, T, C)`` to the same shape and
-  is built from the channel count; ``fecam`` maps ``(B, C, L)`` to the same shape and is built
-  from the sequence length ``L``, not the channels.
+- ``"tokens"``: ``(B, L, C) -> (B, L, C)`` token sequences (a transformer's layout), built from the
+  channel count ``C`` (``ts_dwt``).
+- ``"series"``: ``(B, C, L) -> (B, C, L)`` multivariate time series (channels before length, the
+  layout of a 1-D convolution), built from the sequence length ``L``, not the channels (``fecam``).
 """
 
 from __future__ import annotations
@@ -25,19 +26,21 @@ from .ts_dwt import TSDWT
 
 __all__ = ["BLOCK_KINDS", "block_kind", "create_block", "get_block", "list_blocks", "register_block"]
 
-BLOCK_KINDS = ("attn2d", "downsample", "sequence")
+BLOCK_KINDS = ("attn2d", "downsample", "tokens", "series")
 
 _BLOCKS: dict[str, tuple[Callable[..., nn.Module], str]] = {
     "ema": (EMA, "attn2d"),
     "fe_ema": (FEEMA, "attn2d"),
     "hwd": (WaveletDownsample, "downsample"),
-    "ts_dwt": (TSDWT, "sequence"),
-    "fecam": (FECAM, "sequence"),
+    "ts_dwt": (TSDWT, "tokens"),
+    "fecam": (FECAM, "series"),
 }
 
 
 def list_blocks(kind: str | None = None) -> list[str]:
     """Sorted names of the registered blocks, optionally of one kind (see :data:`BLOCK_KINDS`)."""
+    if kind == "sequence":
+        raise ValueError("block kind 'sequence' was split by layout: 'tokens' for (B, L, C), 'series' for (B, C, L)")
     if kind is not None and kind not in BLOCK_KINDS:
         raise ValueError(f"unknown block kind {kind!r}; choose from {BLOCK_KINDS}")
     return sorted(name for name, (_, k) in _BLOCKS.items() if kind is None or k == kind)
@@ -69,6 +72,9 @@ def get_block(name: str | Callable[..., nn.Module]) -> Callable[..., nn.Module]:
     raise ValueError(f"unknown block {name!r}; choose from {list_blocks()}")
 
 
-def create_block(name: str | Callable[..., nn.Module], channels: int, **kwargs) -> nn.Module:
-    """Build a block by name: ``create_block("fe_ema", 512, factor=16)`` (``fecam`` takes the sequence length)."""
-    return get_block(name)(channels, **kwargs)
+def create_block(name: str | Callable[..., nn.Module], channels: int, *args, **kwargs) -> nn.Module:
+    """Build a block by name: ``create_block("fe_ema", 512, factor=16)``, ``create_block("hwd", 64, 128)``.
+
+    The arguments go to the block's constructor as given (``fecam`` takes the sequence length first).
+    """
+    return get_block(name)(channels, *args, **kwargs)

@@ -87,6 +87,9 @@ _FILTERS = _load_filters()
 
 def _wavelet_name(wavelet: str | pywt.Wavelet) -> str:
     name = wavelet.name if isinstance(wavelet, pywt.Wavelet) else wavelet
+    if isinstance(name, str) and name not in _FILTERS and name in pywt.wavelist(kind="continuous"):
+        raise ValueError(f"{name!r} is a continuous wavelet (pywt.ContinuousWavelet, for the CWT); the DWT needs a "
+                         "discrete one, e.g. 'haar', 'db2', 'sym4', 'bior2.2' (see pywt.wavelist(kind='discrete'))")
     if not isinstance(name, str) or name not in _FILTERS:
         raise ValueError(
             f"unknown wavelet {wavelet!r}; expected a discrete wavelet name that pywt.Wavelet knows, "

@@ -237,15 +237,28 @@ def _fix_mocap_welds(spec: mujoco.MjSpec, solimp: Sequence[float]) -> None:
 
 
 # Environments holding a renderer: closed at interpreter exit, before EGL is torn down (a renderer
-# released later, from __del__, prints an EGLError traceback).
+# released later, from __del__, prints "Exception ignored in Renderer.__del__" with a traceback).
 _LIVE_ENVS: weakref.WeakSet = weakref.WeakSet()
+_exit_hook_registered = False
 
 
-@atexit.register
 def _close_renderers() -> None:
     for env in list(_LIVE_ENVS):
         with contextlib.suppress(Exception):
             env.close()
+
+
+def _register_exit_hook() -> None:
+    """Register :func:`_close_renderers` once, after the first renderer exists.
+
+    mujoco's EGL backend registers ``eglTerminate`` with atexit when it creates its first context;
+    atexit runs its callbacks last-in first-out, so a hook registered at import would run after EGL
+    was gone and fail to close anything.
+    """
+    global _exit_hook_registered
+    if not _exit_hook_registered:
+        atexit.register(_close_renderers)
+        _exit_hook_registered = True
 
 
 def _joint_qpos_size(jtype: int) -> int:
@@ -371,6 +384,7 @@ class BimanualEnv(gym.Env):
             guard_triton()
             h, w = self.image_size
             self._renderer = mujoco.Renderer(self.model, height=h, width=w)
+            _register_exit_hook()
             _LIVE_ENVS.add(self)
         return self._renderer
 

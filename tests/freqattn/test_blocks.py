@@ -88,7 +88,7 @@ def test_ema_matches_reference_formulation():
 
 def test_feema_alpha_is_logged_and_starts_balanced():
     m = fa.FEEMA(64, factor=8)
-    assert torch.isnan(m.last_alpha)
+    assert m.last_alpha is None  # no forward pass yet
     m(torch.randn(3, 64, 8, 8))
     assert m.last_alpha.item() == pytest.approx(0.5)  # zero-initialised gate
     assert not m.last_alpha.requires_grad
@@ -97,7 +97,7 @@ def test_feema_alpha_is_logged_and_starts_balanced():
     m(x)
     expected = torch.sigmoid(m.alpha_fc(x.mean((2, 3)))).mean()
     assert m.last_alpha.item() == pytest.approx(expected.item(), rel=1e-6)
-    assert "last_alpha" not in m.state_dict()
+    assert not any("alpha" in k and "fc" not in k for k in m.state_dict())  # a log, not a weight
 
 
 def test_feema_frequency_branch_sees_half_resolution():
@@ -187,9 +187,16 @@ def test_fecam_params_shape_and_gradient_to_input(seq_len):
 
 def test_registry_round_trip():
     assert fa.list_blocks() == sorted(["ema", "fe_ema", "hwd", "ts_dwt", "fecam"])
-    assert fa.list_blocks("attn2d") == ["ema", "fe_ema"] and fa.block_kind("fecam") == "sequence"
-    assert fa.list_blocks("downsample") == ["hwd"]
+    assert fa.list_blocks("attn2d") == ["ema", "fe_ema"] and fa.list_blocks("downsample") == ["hwd"]
+    # the two sequence layouts are opposite, so they are two kinds
+    assert fa.block_kind("ts_dwt") == "tokens" and fa.block_kind("fecam") == "series"
+    assert fa.create_block("ts_dwt", 16)(torch.randn(2, 7, 16)).shape == (2, 7, 16)  # (B, L, C)
+    assert fa.create_block("fecam", 16)(torch.randn(2, 7, 16)).shape == (2, 7, 16)  # (B, C, L)
+    with pytest.raises(ValueError, match="split by layout"):
+        fa.list_blocks("sequence")
     assert isinstance(fa.create_block("fe_ema", 64, factor=8), fa.FEEMA)
+    hwd = fa.create_block("hwd", 64, 128)  # positional arguments pass through
+    assert hwd(torch.randn(1, 64, 8, 8)).shape == (1, 128, 4, 4)
     assert fa.get_block(fa.EMA) is fa.EMA
     with pytest.raises(ValueError, match=r"unknown block 'cbam'; choose from \['ema'"):
         fa.create_block("cbam", 64)
@@ -235,6 +242,8 @@ def test_insert_block_after_sequential_and_leaf():
         (lambda: fa.TSDWT(16)(torch.randn(2, 1, 16)), "sequence length of at least 2"),
         (lambda: fa.FECAM(96)(torch.randn(2, 3, 95)), "seq_len=96"),
         (lambda: fa.FEEMA(64, wavelet="wavy"), "unknown wavelet 'wavy'"),
+        (lambda: fa.DWT2d("morl"), "'morl' is a continuous wavelet"),
+        (lambda: fa.FECAM(96)(torch.randn(2, 96, 7)), r"layout is \(B, C, L\).*transpose\(1, 2\)"),
     ],
 )
 def test_bad_input_raises(call, match):
