@@ -115,7 +115,16 @@ def disabled():
         _disabled -= 1
 
 
-@torch.compiler.assume_constant_result  # dynamo reads the answer, it does not trace the build
+def _assume_constant_result(fn):
+    """What ``torch.compiler.assume_constant_result`` does (dynamo calls ``fn`` once and keeps the
+    answer, instead of tracing the build), without importing ``torch._dynamo`` at import time: that
+    import costs more than a second and doubled ``import freqattn``. The fullgraph compile tests
+    (tests/freqattn) fail if dynamo stops reading the mark."""
+    fn._dynamo_marked_constant = True
+    return fn
+
+
+@_assume_constant_result  # dynamo reads the answer, it does not trace the build
 def available() -> bool:
     """Whether the compiled kernel can be used in this process (builds it on the first call)."""
     return _library() is not None
