@@ -323,6 +323,8 @@ def _add_train(sub) -> None:
                        help="bfloat16 autocast (default: the scale's recipe, where the hardware has native bf16)"),
              channels_last=dict(action=argparse.BooleanOptionalAction, help="NHWC backbone (default: the recipe's)"),
              compile=dict(action="store_true", help="torch.compile the network"),
+             share_cpu=dict(action=argparse.BooleanOptionalAction,
+                            help="on a CPU, train on the cores other processes leave free"),
              device=dict(choices=["auto", "cpu", "cuda"]),
              resume=dict(action="store_true", help="continue from OUT/last.safetensors (or a legacy last.pt)"),
              overwrite=dict(action="store_true", help="start again in an OUT that holds a run, replacing it "

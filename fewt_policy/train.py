@@ -41,6 +41,7 @@ from sim_tasks.atomic import atomic_write
 
 from .checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint, peek_checkpoint, save_checkpoint
 from .configuration_fewt import INFERENCE_FIELDS, FEWTConfig
+from .cpu_share import CpuShare
 from .dataset import ChunkSampler, EpisodeDataset, compute_norm_stats, list_episodes, split_episodes
 from .lerobot_io import resolve_data
 from .modeling_fewt import FEWTPolicy
@@ -83,6 +84,10 @@ class TrainConfig:
             The run's ``config.json`` and checkpoints record what was used.
         channels_last: Backbone weights and activations in NHWC (``None``: the scale's).
         compile: ``torch.compile`` the network.
+        share_cpu: On a CPU, lower torch's thread count while other processes keep cores busy, and
+            raise it again when they stop (:mod:`fewt_policy.cpu_share`): all threads beside a busy
+            process ran at 11-34% of their speed alone. ``False`` keeps the thread count fixed, for
+            runs that must be bit-identical across thread counts.
         device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
         resume: Continue from ``out/last.safetensors`` (or a legacy ``last.pt``).
         overwrite: Start afresh in an ``out`` that holds a run: its checkpoints (kept ones too), metrics,
@@ -112,6 +117,7 @@ class TrainConfig:
     bf16: bool | None = None
     channels_last: bool | None = None
     compile: bool = False
+    share_cpu: bool = True
     device: str = "auto"
     resume: bool = False
     overwrite: bool = False
@@ -619,6 +625,7 @@ class _Trainer:
             except StopIteration:
                 return
             info, grad_norm = self._optimise(batch)
+            self.cpu_share.update()
             bar.set_postfix(loss=f"{info['loss']:.3f}", refresh=False)  # refresh=True would redraw every step
             bar.update(1)
             self._after_step(info, grad_norm)
@@ -656,10 +663,12 @@ class _Trainer:
         self._last_log = (self.step, self.t0)
         bar = tqdm(total=cfg.steps, initial=self.step, desc="Training", unit="step",
                    disable=not cfg.progress or self.rank, **progress_kwargs())
+        self.cpu_share = CpuShare(enabled=cfg.share_cpu and self.device.type == "cpu")
         with _StopOnSignal() as stop:
             try:
                 self._loop(loader, bar, stop)
             finally:
+                self.cpu_share.restore()
                 bar.close()
                 if self.log is not None:
                     self.log.close()

@@ -47,8 +47,8 @@ def _save(fig, out: str | os.PathLike) -> Path:
     if out.suffix.lower() != ".png":
         raise ValueError(f"figures are written as PNG; got {str(out)!r} (use a .png name)")
     axes = [ax for ax in fig.axes if ax.get_label() != "<colorbar>"]
-    description = json.dumps([{"title": ax.get_title(), "xlabel": ax.get_xlabel(), "ylabel": ax.get_ylabel()}
-                              for ax in axes])
+    description = json.dumps([{"title": ax.get_title(), "xlabel": ax.get_xlabel(), "ylabel": ax.get_ylabel(),
+                               "yscale": ax.get_yscale()} for ax in axes])
     return atomic_write(out, lambda tmp: fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight",
                                                      metadata={"Description": description}))
 

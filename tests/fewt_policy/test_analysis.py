@@ -81,6 +81,11 @@ def test_alpha_curves_and_tsdwt_figures(runs, tmp_path):
     assert panels[0]["xlabel"] == "training step" and "alpha" in panels[0]["ylabel"]
     panels = _figure(plot_training_curves({"act": root / "act", "fewt": root / "fewt"}, tmp_path / "c.png"))
     assert [p["title"] for p in panels] == ["train/l1", "train/kl", "val/loss"]
+    # the losses fall by orders of magnitude: a linear axis flattens all but the first points
+    assert panels[0]["yscale"] == panels[2]["yscale"] == "log"
+    with pytest.raises(ValueError, match="figures are written as PNG"):
+        plot_alpha({"fewt": hist}, tmp_path / "alpha.pdf")
+    assert plot_alpha({"fewt": hist}, tmp_path / "no_suffix").name == "no_suffix.png"
     att = tsdwt_attention(fewt, obs)
     tokens = 2 + 2 * 2  # latent, qpos, and 2x2 image tokens of a 64x64 image
     assert att["weights"].shape == att["before"].shape == (tokens, 32)
