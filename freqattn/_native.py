@@ -10,7 +10,8 @@ The kernel is registered as two ``torch.library`` ops, ``freqattn::haar_dwt2`` a
 vmap rule, and forward-mode AD through :class:`_HaarTransform`. Eager mode and ``torch.compile``
 (one opaque node) call them for contiguous float32/float64 CPU tensors; the op runs the kernel on
 the real tensors and the same arithmetic in PyTorch ops for anything else. TorchScript tracing
-(fvcore's counting), ``torch.export`` and ONNX export and ``disabled()`` take the plain PyTorch paths, as do other
+(fvcore's counting), ``torch.export``, ONNX export and ``disabled()`` take the plain PyTorch
+paths (an exported program holds no freqattn op, so it loads without freqattn), as do other
 dtypes, devices and channels_last. The library is built with the system C compiler (``$CC``, else
 ``cc``/``gcc``/``clang``; about half a second) into ``$FREQATTN_CACHE_DIR`` (default
 ``~/.cache/freqattn``), written to a temporary file and renamed, so concurrent first uses are safe.
@@ -191,9 +192,10 @@ def _kernel_applies(x: torch.Tensor) -> bool:
     return not _disabled and x.device.type == "cpu" and x.dtype in _SUFFIX and x.is_contiguous() and available()
 
 
-# The two directions as torch.library ops: torch.compile and torch.export see one node each (shape
-# from the fake implementation), torch.func and autograd use the registered rules, and the kernel
-# runs where it applies at run time, else the same arithmetic in PyTorch ops (any device or dtype).
+# The two directions as torch.library ops: torch.compile sees one node each (shape from the fake
+# implementation), torch.func and autograd use the registered rules, and the kernel runs where it
+# applies at run time, else the same arithmetic in PyTorch ops (any device or dtype). torch.export
+# and ONNX export never reach them (usable() is False there): exported programs stay portable.
 @torch.library.custom_op("freqattn::haar_dwt2", mutates_args=())
 def _dwt2_op(x: torch.Tensor) -> torch.Tensor:
     return _forward(x) if _kernel_applies(x) else haar_dwt2_torch(x)

@@ -85,9 +85,11 @@ def test_ops_compile_as_one_node_and_run_the_kernel(kernel_calls):
     g = torch.compile(lambda t: dwt(t).pow(2).sum(), backend="aot_eager", fullgraph=True)
     (grad,) = torch.autograd.grad(g(xg), xg)  # through the op's registered gradient
     torch.testing.assert_close(grad, 2 * x)  # orthogonal: the energy's gradient is 2x
+    # an exported program is portable: plain PyTorch operators, no freqattn op (it loads without freqattn)
     exported = torch.export.export(fa.DWT2d(), (x,))
     targets = {str(n.target) for n in exported.graph.nodes if n.op == "call_function"}
-    assert "freqattn.haar_dwt2.default" in targets, targets
+    assert not any("freqattn" in t for t in targets), targets
+    torch.testing.assert_close(exported.module()(x), fa.DWT2d()(x))
 
 
 @pytest.mark.parametrize("dtype, atol", [(torch.float32, 1e-6), (torch.float64, 1e-12)])
