@@ -148,6 +148,12 @@ def export_onnx(policy: FEWTPolicy, out: str | os.PathLike, opset: int = 18,
 
     The batch axis is symbolic, and with ``dynamic_image_size`` the images' ``H`` and ``W`` too.
     """
+    return _write_onnx(policy, out, opset, metadata, dynamic_image_size)[0]
+
+
+def _write_onnx(policy: FEWTPolicy, out: str | os.PathLike, opset: int, metadata: dict[str, str] | None,
+                dynamic_image_size: bool) -> tuple[Path, tuple[int, int] | None]:
+    """:func:`export_onnx`, also returning the smallest image size a dynamic graph holds for."""
     policy = policy.eval()
     names = input_names(policy)
     program, min_size = capture(policy, dynamic_image_size)
@@ -162,7 +168,7 @@ def export_onnx(policy: FEWTPolicy, out: str | os.PathLike, opset: int = 18,
         entry = proto.metadata_props.add()
         entry.key, entry.value = key, value
     data = proto.SerializeToString()
-    return atomic_write(out, lambda tmp: tmp.write_bytes(data))
+    return atomic_write(out, lambda tmp: tmp.write_bytes(data)), min_size
 
 
 def capture(policy: FEWTPolicy, dynamic_image_size: bool = False) -> tuple[torch.export.ExportedProgram,
@@ -225,14 +231,6 @@ def check_onnx(policy: FEWTPolicy, path: str | os.PathLike, samples: int = 2, se
     return worst
 
 
-def _metadata(path: str | os.PathLike) -> dict[str, Any]:
-    """The fewt entries of an exported file's ``metadata_props``, JSON-decoded."""
-    onnx = _require("onnx")
-    model = onnx.load(str(path), load_external_data=False)
-    return {p.key: json.loads(p.value) for p in model.metadata_props if p.key.startswith("fewt_") and
-            p.key != "fewt_checkpoint_sha256"}
-
-
 def check_sizes(policy: FEWTPolicy, dynamic_image_size: bool) -> list[tuple[int, int]]:
     """The image sizes :func:`export` checks: the policy's, and with a dynamic size also an odd one."""
     h, w = policy.config.image_size
@@ -252,13 +250,13 @@ def export(cfg: ExportConfig) -> dict[str, Any]:
     if cfg.check:
         _require("onnxruntime")
     policy = load_policy(cfg.ckpt)
-    path = export_onnx(policy, cfg.out, cfg.opset, metadata={"fewt_checkpoint_sha256": file_sha256(cfg.ckpt)},
-                       dynamic_image_size=cfg.dynamic_image_size)
+    path, min_size = _write_onnx(policy, cfg.out, cfg.opset, {"fewt_checkpoint_sha256": file_sha256(cfg.ckpt)},
+                                 cfg.dynamic_image_size)
     result: dict[str, Any] = {"path": str(path), "bytes": path.stat().st_size, "inputs": input_names(policy),
                               "chunk": [policy.config.chunk_size, policy.config.action_dim],
                               "dynamic_image_size": cfg.dynamic_image_size}
     if cfg.dynamic_image_size:
-        result["min_image_size"] = _metadata(path)["fewt_min_image_size"]
+        result["min_image_size"] = list(min_size)
     if cfg.check:
         result["checked_sizes"] = check_sizes(policy, cfg.dynamic_image_size)
         try:
