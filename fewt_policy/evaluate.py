@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from sim_tasks.atomic import atomic_write_text
+from sim_tasks.seeds import DEV, TRAIN, range_of
 
 from .checkpoint import file_sha256
 
@@ -37,7 +38,8 @@ class EvalConfig:
         ckpt: Policy checkpoint (config and normalisation stats inside).
         task: ``sim_tasks`` task name.
         episodes: Rollouts.
-        seed: Seed of the first rollout; rollout ``i`` uses ``seed + i``.
+        seed: Seed of the first rollout; rollout ``i`` uses ``seed + i``. The default is the start of
+            the development range (``sim_tasks.seeds.DEV``); published numbers use ``TEST.start``.
         workers: Worker processes. They share the caller's torch threads (``torch.get_num_threads()``),
             and the caller's thread count is the same afterwards.
         video_dir: Write a video of the first ``videos`` rollouts here.
@@ -54,7 +56,7 @@ class EvalConfig:
     ckpt: str
     task: str
     episodes: int = 50
-    seed: int = 1000
+    seed: int = DEV.start
     workers: int = 1
     video_dir: str | None = None
     videos: int = 1
@@ -224,6 +226,12 @@ def _write_videos(cfg: EvalConfig, episodes: list[dict[str, Any]]) -> list[str]:
     return videos
 
 
+def seed_range_name(seeds: list[int]) -> str:
+    """The name of the ``sim_tasks.seeds`` range that holds every seed (``"mixed"`` if none does)."""
+    names = {getattr(range_of(s), "name", "none") for s in seeds}
+    return names.pop() if len(names) == 1 else "mixed"
+
+
 def _summarise(cfg: EvalConfig, task, seeds: list[int], episodes: list[dict[str, Any]]) -> dict[str, Any]:
     n = len(episodes)
     stages = np.array([ep["max_stage"] for ep in episodes])
@@ -233,6 +241,7 @@ def _summarise(cfg: EvalConfig, task, seeds: list[int], episodes: list[dict[str,
         "task": cfg.task,
         "episodes": n,
         "seeds": seeds,
+        "seed_range": seed_range_name(seeds),
         "stage_names": list(task.stage_names),
         "stage_success_rates": {name: float(np.mean(stages >= k)) for k, name in enumerate(task.stage_names, 1)},
         "success_rate": successes / n,
@@ -265,6 +274,10 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
            "temporal_ensemble_coeff": cfg.temporal_ensemble_coeff, "n_action_steps": cfg.n_action_steps}
     log = _RolloutLog(out.with_name(f".{out.name}.rollouts.jsonl"), key)
     seeds = [cfg.seed + i for i in range(cfg.episodes)]
+    if any(s in TRAIN for s in seeds):
+        logger.warning("rollout seeds %d-%d overlap the training range [%d, %d), where demonstrations start: "
+                       "use the development seeds (from %d) for decisions and the test seeds for published numbers",
+                       seeds[0], seeds[-1], TRAIN.start, TRAIN.stop, DEV.start)
     films = set(seeds[: cfg.videos]) if cfg.video_dir else set()
     episodes = _rollouts(cfg, seeds, films, log, policy)
     videos = _write_videos(cfg, episodes) if cfg.video_dir else []

@@ -22,6 +22,7 @@ import numpy as np
 
 from .atomic import atomic_write
 from .episode_io import DatasetError, episode_path, read_episode, read_episode_info, write_episode
+from .seeds import TRAIN
 from .worker_pool import worker_pool
 
 logger = logging.getLogger(__name__)
@@ -41,7 +42,8 @@ class RecordConfig:
         image_size: ``(H, W)``.
         workers: Worker processes (1: in this process).
         compression: ``"gzip"``, ``"lzf"`` or ``None`` for the images.
-        seed: First seed to try.
+        seed: First seed to try; it must lie in the training range ``sim_tasks.seeds.TRAIN``, so that
+            no demonstration starts where a development or test rollout does.
         max_tries: Give up after this many seeds per wanted episode (guards against a broken task).
         progress: Show a tqdm progress bar.
     """
@@ -68,6 +70,10 @@ class RecordConfig:
             raise ValueError(f"workers must be >= 1; got {self.workers!r}")
         if self.compression not in (None, "gzip", "lzf"):
             raise ValueError(f"compression must be gzip, lzf or None; got {self.compression!r}")
+        if self.seed not in TRAIN:
+            raise ValueError(f"seed={self.seed!r} is outside the training range [{TRAIN.start}, {TRAIN.stop}): "
+                             "demonstrations from development or test seeds would leak into the evaluation "
+                             "(sim_tasks.seeds)")
         self.cameras = tuple(self.cameras)
         self.image_size = tuple(self.image_size)
 
@@ -164,7 +170,8 @@ def record(cfg: RecordConfig) -> RecordSummary:
     missing = [i for i in range(cfg.episodes) if i not in kept]
     next_seed = max([cfg.seed - 1, *kept.values()]) + 1
     summary = RecordSummary(cfg.task, cfg.episodes, task.episode_len, 0, 0, kept=len(kept))
-    seeds = iter(range(next_seed, next_seed + cfg.max_tries * max(len(missing), 1)))
+    # Never past the training range: a long run of failed seeds must not reach development seeds.
+    seeds = iter(range(next_seed, min(next_seed + cfg.max_tries * max(len(missing), 1), TRAIN.stop)))
     bar = tqdm(total=cfg.episodes, initial=len(kept), desc=f"record {cfg.task}", unit="ep", disable=not cfg.progress)
     try:
         collect = functools.partial(_collect, missing=missing, summary=summary, bar=bar, cfg=cfg)

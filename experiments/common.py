@@ -1,0 +1,64 @@
+"""Helpers every study shares: commit, atomic JSON results, the recipe's inference mode, the CPU."""
+
+from __future__ import annotations
+
+import json
+import platform
+import subprocess
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+__all__ = ["ROOT", "cpu_kind", "git_commit", "recipe_inference", "write_json"]
+
+
+def git_commit() -> str:
+    """The short commit hash of the working tree (``"unknown"`` outside git)."""
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def write_json(path, obj: dict) -> None:
+    """Write a result file atomically (a temporary file, then a rename): never a half-written result."""
+    from sim_tasks.atomic import atomic_write_text
+
+    atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
+
+
+def recipe_inference(preset: str, **overrides) -> dict:
+    """The ``cpu`` recipe's inference mode as ``EvalConfig`` arguments (temporal ensembling, or the
+    chunk queue of ``action_steps``), so a checkpoint is evaluated the recipe's way whatever it says."""
+    from fewt_policy import make_config
+
+    recipe = make_config(preset, "cpu", **overrides)
+    k = recipe.temporal_ensemble_coeff
+    return {"temporal_ensemble_coeff": k, "n_action_steps": recipe.action_steps if k is None else None}
+
+
+def cpu_kind() -> str:
+    """The CPU class that decides the ``cpu`` recipe's speed and precision: ``"AMX"``, ``"AVX-512 bf16"``,
+    ``"AVX-512"``, ``"AVX2 only"`` (x86), else the machine name."""
+    import torch
+
+    cpu = torch.cpu
+    checks = (("AMX", "_is_amx_tile_supported"), ("AVX-512 bf16", "_is_avx512_bf16_supported"),
+              ("AVX-512", "_is_avx512_supported"), ("AVX2 only", "_is_avx2_supported"))
+    for name, check in checks:
+        fn = getattr(cpu, check, None)
+        if fn is not None and fn():
+            return name
+    return platform.machine()
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), or the platform's processor string."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()

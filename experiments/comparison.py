@@ -1,0 +1,278 @@
+"""The main comparison: ``act``, ``fe_ema_act`` and ``fewt`` with the ``cpu`` recipe on TransferCube.
+
+    MUJOCO_GL=egl .venv/bin/python -m experiments.comparison run [--seeds 1 2 3 4 5]
+    .venv/bin/python -m experiments.comparison report
+
+Protocol (the seed ranges are ``sim_tasks.seeds``):
+
+- training runs: seeds ``--seeds``; run ``k`` records its own ``--demos`` scripted demonstrations
+  from its block of the training range (``demo_seeds(k)``), the same set for the three presets,
+  so the spread between data sets that a user meets is inside the interval;
+- training: ``fewt train --preset P --scale cpu --seed k``, nothing else set, keeping a checkpoint
+  every ``--keep-every`` steps;
+- development curve: each kept checkpoint on the first ``--dev-episodes`` development seeds (the
+  success-vs-step curve and the time to 80%);
+- test: the final weights on the first ``--test-episodes`` test seeds, the same for every run.
+
+Each rollout keeps its seed, last stage and success, so any two runs pair by seed. A finished
+(preset, seed) is written at once, atomically, as one JSON file in ``--results/<study>/``
+(committed: the study moves between sessions and machines), where ``<study>`` is the recipe's
+digest (and any overridden count): a changed recipe is a new study. A rerun skips what is there,
+resumes an interrupted training run from its last checkpoint and an interrupted evaluation from
+its rollout log. Seeds run in order, the three presets of a seed together, so that a study cut
+short still holds complete paired triples. ``report`` rebuilds the tables and figure from the
+JSON files alone (:mod:`experiments.comparison_report`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import logging
+import os
+import statistics
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from sim_tasks.seeds import DEV, TEST, demo_seeds
+
+from .common import cpu_kind, cpu_model, git_commit, recipe_inference, write_json
+
+logger = logging.getLogger(__name__)
+
+TASK = "transfer_cube"
+PRESETS = ("act", "fe_ema_act", "fewt")
+
+
+@dataclass
+class ComparisonConfig:
+    """A run of the comparison study.
+
+    Args:
+        seeds: Training runs (each its own torch seed and demonstrations).
+        presets: Policies compared.
+        demos: Demonstrations per training run.
+        steps: Training steps (``None``: the recipe's).
+        keep_every: Keep (and evaluate on development seeds) a checkpoint every this many steps.
+        dev_episodes: Development rollouts per kept checkpoint.
+        test_episodes: Test rollouts of the final weights.
+        workers: Rollout and recording worker processes.
+        data_root: Where each run's demonstrations are recorded.
+        runs: Where the training runs live (local; rebuilt when missing).
+        results: Where the committed JSON files go.
+        progress: Progress bars.
+    """
+
+    seeds: list[int] = field(default_factory=lambda: [1, 2, 3, 4, 5])
+    presets: list[str] = field(default_factory=lambda: list(PRESETS))
+    demos: int = 50
+    steps: int | None = None
+    keep_every: int = 3000
+    dev_episodes: int = 20
+    test_episodes: int = 100
+    workers: int = 2
+    data_root: str = "data/comparison"
+    runs: str = "runs/comparison"
+    results: str = "docs/results/comparison"
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        from fewt_policy import PRESETS as ALL_PRESETS
+
+        unknown = [p for p in self.presets if p not in ALL_PRESETS]
+        if unknown:
+            raise ValueError(f"unknown presets {unknown}; choose from {sorted(ALL_PRESETS)}")
+        for s in self.seeds:
+            demo_seeds(s)  # names the valid runs when it is not one
+        for name in ("demos", "keep_every", "dev_episodes", "test_episodes", "workers"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value <= 0:
+                raise ValueError(f"ComparisonConfig.{name} must be a positive int; got {value!r}")
+        if self.steps is not None and (not isinstance(self.steps, int) or self.steps <= 0):
+            raise ValueError(f"ComparisonConfig.steps must be a positive int or None; got {self.steps!r}")
+
+    @property
+    def total_steps(self) -> int:
+        from fewt_policy import SCALES
+
+        return self.steps or SCALES["cpu"].steps
+
+    def study(self) -> str:
+        """The recipe's digest, with any overridden count appended (a smoke run is its own study)."""
+        from fewt_policy import SCALES
+
+        digest = SCALES["cpu"].digest()
+        defaults = ComparisonConfig.__dataclass_fields__
+        extra = {k: getattr(self, k) for k in ("steps", "demos", "keep_every", "dev_episodes", "test_episodes")
+                 if getattr(self, k) != defaults[k].default}
+        if not extra:
+            return digest
+        return f"{digest}-" + hashlib.sha256(json.dumps(extra, sort_keys=True).encode()).hexdigest()[:6]
+
+    def kept_steps(self) -> list[int]:
+        """The steps whose checkpoints the development curve reads (the last one included)."""
+        return sorted({*range(self.keep_every, self.total_steps, self.keep_every), self.total_steps})
+
+
+def result_path(cfg: ComparisonConfig, preset: str, seed: int) -> Path:
+    return Path(cfg.results) / cfg.study() / f"{preset}_seed{seed}.json"
+
+
+def ensure_data(cfg: ComparisonConfig, seed: int) -> Path:
+    """Training run ``seed``'s demonstrations, recorded from its own block of training seeds."""
+    from fewt_policy import make_config
+    from sim_tasks.recording import RecordConfig, record
+
+    size = tuple(make_config("act", "cpu").image_size)
+    block = demo_seeds(seed)
+    data = Path(cfg.data_root) / f"{TASK}_{size[0]}x{size[1]}_{cfg.demos}_run{seed}"
+    record(RecordConfig(task=TASK, episodes=cfg.demos, out=str(data), image_size=size, workers=cfg.workers,
+                        seed=block.start, progress=cfg.progress))
+    return data
+
+
+def data_seeds(data: Path) -> list[int]:
+    """The scripted seeds of the recorded episodes, in episode order."""
+    import h5py
+
+    from sim_tasks import list_episodes
+
+    seeds = []
+    for path in list_episodes(data):
+        with h5py.File(path, "r") as f:
+            seeds.append(int(f.attrs["seed"]))
+    return seeds
+
+
+def _rollouts(result: dict) -> list[dict]:
+    """The per-rollout record a study keeps: seed, last stage reached and success."""
+    return [{"seed": int(ep["seed"]), "max_stage": int(ep["max_stage"]), "success": bool(ep["success"])}
+            for ep in result["per_episode"]]
+
+
+def _evaluation(result: dict) -> dict:
+    n = result["episodes"]
+    return {"episodes": n, "successes": round(result["success_rate"] * n), "success_ci95": result["success_ci95"],
+            "seed_range": result["seed_range"], "stage_names": result["stage_names"],
+            "stage_success_rates": result["stage_success_rates"], "eval_seconds": result["seconds"],
+            "rollouts": _rollouts(result)}
+
+
+def _step_seconds(run_dir: Path, batch: int) -> float | None:
+    """The median seconds per training step over the logged intervals (``metrics.csv``): robust to the
+    few intervals that shared the machine, unlike the wall-clock total."""
+    import csv
+
+    path = run_dir / "metrics.csv"
+    if not path.exists():
+        return None
+    with open(path, newline="") as f:
+        rates = [float(r["train/samples_per_s"]) for r in csv.DictReader(f) if r.get("train/samples_per_s")]
+    return batch / statistics.median(rates) if rates else None
+
+
+def run_one(cfg: ComparisonConfig, preset: str, seed: int) -> dict:
+    """Train, roll out and write one (preset, seed) of the study; returns its result."""
+    import torch
+
+    from fewt_policy.evaluate import EvalConfig, evaluate
+    from fewt_policy.train import TrainConfig, load_checkpoint, train
+
+    study = cfg.study()
+    data = ensure_data(cfg, seed)
+    run_dir = Path(cfg.runs) / study / f"{preset}_seed{seed}"
+    t0 = time.perf_counter()
+    summary = train(TrainConfig(data=str(data), preset=preset, scale="cpu", steps=cfg.steps, out=str(run_dir),
+                                seed=seed, val_every=1000, save_every=250, keep_every=cfg.keep_every, resume=True,
+                                progress=cfg.progress))
+    logger.info("%s seed %d: trained in %.0f s this call", preset, seed, time.perf_counter() - t0)
+    inference = recipe_inference(preset)
+    last = run_dir / "last.safetensors"
+
+    def roll(path: Path, seeds: list[int], tag: str) -> dict:
+        return evaluate(EvalConfig(ckpt=str(path), task=TASK, episodes=len(seeds), seed=seeds[0], workers=cfg.workers,
+                                   **inference, out=str(path.with_name(f"{path.stem}.{tag}.eval.json")),
+                                   progress=cfg.progress))
+
+    curve = []
+    for step in cfg.kept_steps():
+        path = last if step == cfg.total_steps else run_dir / f"step_{step:06d}.safetensors"
+        ckpt = load_checkpoint(path)
+        r = roll(path, DEV.first(cfg.dev_episodes), "dev")
+        curve.append({"step": int(ckpt["step"]), "train_seconds": ckpt.get("train_seconds"), **_evaluation(r)})
+        logger.info("%s seed %d step %d: %d/%d on development seeds", preset, seed, step, curve[-1]["successes"],
+                    curve[-1]["episodes"])
+    test = roll(last, TEST.first(cfg.test_episodes), "test")
+    ckpt = load_checkpoint(last)
+    batch = ckpt["train_config"]["batch_size"] or ckpt["config"]["batch_size"]
+    result = {
+        "study": study, "preset": preset, "seed": seed, "task": TASK, "step": int(ckpt["step"]),
+        "protocol": {k: v for k, v in asdict(cfg).items() if k in ("demos", "keep_every", "dev_episodes",
+                                                                     "test_episodes")},
+        "data_seeds": data_seeds(data), "train_episodes": summary.get("train_episodes"),
+        "val_episodes": summary.get("val_episodes"),
+        "train_seconds": ckpt.get("train_seconds"),
+        "step_seconds_median": _step_seconds(run_dir, batch),
+        "train_segments": ckpt.get("train_segments"),
+        "bf16": ckpt["train_config"].get("bf16"), "cpu": cpu_kind(), "cpu_model": cpu_model(),
+        "torch": torch.__version__, "inference": inference,
+        "test": _evaluation(test), "dev_curve": curve,
+        "policy_config": ckpt["config"], "commit": git_commit(),
+    }
+    write_json(result_path(cfg, preset, seed), result)
+    logger.info("%s seed %d: %d/%d on test seeds", preset, seed, result["test"]["successes"],
+                result["test"]["episodes"])
+    return result
+
+
+def run(cfg: ComparisonConfig) -> list[dict]:
+    """Every missing (preset, seed) of the study, seed by seed; returns what this call finished."""
+    done = []
+    for seed in cfg.seeds:
+        for preset in cfg.presets:
+            if result_path(cfg, preset, seed).exists():
+                logger.info("%s seed %d: finished before, skipped", preset, seed)
+                continue
+            done.append(run_one(cfg, preset, seed))
+    return done
+
+
+def load_results(results: Path) -> list[dict]:
+    """Every (preset, seed) result JSON of one study folder, sorted by preset and seed."""
+    rows = [json.loads(p.read_text()) for p in sorted(Path(results).glob("*_seed*.json"))]
+    return sorted(rows, key=lambda r: (r["preset"], r["seed"]))
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m experiments.comparison", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="train and roll out every missing (preset, seed)")
+    defaults = ComparisonConfig()
+    r.add_argument("--seeds", type=int, nargs="+", default=defaults.seeds)
+    r.add_argument("--presets", nargs="+", default=defaults.presets)
+    for name in ("demos", "steps", "keep_every", "dev_episodes", "test_episodes", "workers"):
+        r.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(defaults, name))
+    for name in ("data_root", "runs", "results"):
+        r.add_argument("--" + name.replace("_", "-"), default=getattr(defaults, name))
+    r.add_argument("--no-progress", dest="progress", action="store_false")
+    rep = sub.add_parser("report", help="rebuild the tables and the figure from the JSON files")
+    rep.add_argument("--results", default=None, help="the study folder (default: the recipe's)")
+    rep.add_argument("--figure", default=None)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    if args.command == "run":
+        cfg = ComparisonConfig(**{k: v for k, v in vars(args).items() if k != "command"})
+        run(cfg)
+        print(Path(cfg.results) / cfg.study())
+    else:
+        from .comparison_report import report
+
+        folder = Path(args.results) if args.results else Path(defaults.results) / defaults.study()
+        print(report(load_results(folder), figure=args.figure))
+
+
+if __name__ == "__main__":
+    main()
