@@ -87,6 +87,8 @@ from pathlib import Path
 
 from _common import ROOT, git_commit, recipe_inference, table, write_json
 
+from experiments.common import commit_result
+
 logger = logging.getLogger("table3")
 
 TASKS = ("transfer_cube", "insertion")
@@ -335,30 +337,6 @@ def result_message(r: dict) -> str:
     return (f"table3 result: {r['task']} {'x'.join(map(str, r['image_size']))} {r['preset']} seed {r['seed']}: "
             f"{r['successes']}/{r['episodes']} ({stages}), {r['step']} steps, {minutes}, {trained_on(r)}, "
             f"by {r['trained_by']}")
-
-
-def commit_result(paths: list[Path], message: str, lock: Path) -> bool:
-    """``git commit`` just ``paths`` (a result and its analysis) in the repository that holds them, so a
-    result survives the machine (``--commit``); nothing else staged goes into the commit. Shards commit
-    one at a time (an ``flock`` on ``lock``). A failure (no repository, no git identity) is logged, and
-    the result file stands; False then."""
-    import fcntl
-    import subprocess
-
-    paths = [p.resolve() for p in paths if p.exists()]
-    cwd = paths[0].parent
-    lock.parent.mkdir(parents=True, exist_ok=True)
-    with open(lock, "w") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
-        names = [str(p) for p in paths]
-        for cmd in (["git", "add", "--", *names], ["git", "commit", "-q", "-m", message, "--", *names]):
-            proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
-            if proc.returncode != 0:
-                logger.warning("--commit: `%s` failed (%s); %s stays uncommitted", " ".join(cmd[:2]),
-                               (proc.stderr or proc.stdout).strip()[-500:], paths[0].name)
-                return False
-    logger.info("committed %s", ", ".join(p.name for p in paths))
-    return True
 
 
 def load_results(results: Path) -> list[dict]:

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import json
+import logging
 import platform
 import subprocess
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+logger = logging.getLogger(__name__)
 
-__all__ = ["ROOT", "cpu_kind", "git_commit", "recipe_inference", "write_json"]
+__all__ = ["ROOT", "commit_result", "cpu_kind", "cpu_model", "git_commit", "recipe_inference", "write_json"]
 
 
 def git_commit() -> str:
@@ -62,3 +64,26 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def commit_result(paths: list[Path], message: str, lock: Path) -> bool:
+    """``git commit`` just ``paths`` (a result and its analysis) in the repository that holds them, so a
+    result survives the machine (a study's ``--commit``); nothing else staged goes into the commit. Shards commit
+    one at a time (an ``flock`` on ``lock``). A failure (no repository, no git identity) is logged, and
+    the result file stands; False then."""
+    import fcntl
+
+    paths = [p.resolve() for p in paths if p.exists()]
+    cwd = paths[0].parent
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    with open(lock, "w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        names = [str(p) for p in paths]
+        for cmd in (["git", "add", "--", *names], ["git", "commit", "-q", "-m", message, "--", *names]):
+            proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+            if proc.returncode != 0:
+                logger.warning("--commit: `%s` failed (%s); %s stays uncommitted", " ".join(cmd[:2]),
+                               (proc.stderr or proc.stdout).strip()[-500:], paths[0].name)
+                return False
+    logger.info("committed %s", ", ".join(p.name for p in paths))
+    return True

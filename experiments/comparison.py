@@ -38,7 +38,7 @@ from pathlib import Path
 
 from sim_tasks.seeds import DEV, TEST, demo_seeds
 
-from .common import cpu_kind, cpu_model, git_commit, recipe_inference, write_json
+from .common import commit_result, cpu_kind, cpu_model, git_commit, recipe_inference, write_json
 
 logger = logging.getLogger(__name__)
 
@@ -62,6 +62,8 @@ class ComparisonConfig:
         data_root: Where each run's demonstrations are recorded.
         runs: Where the training runs live (local; rebuilt when missing).
         results: Where the committed JSON files go.
+        commit: ``git commit`` each result file as it is written, so a machine lost mid-study loses
+            no finished run.
         progress: Progress bars.
     """
 
@@ -76,6 +78,7 @@ class ComparisonConfig:
     data_root: str = "data/comparison"
     runs: str = "runs/comparison"
     results: str = "docs/results/comparison"
+    commit: bool = False
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -221,7 +224,13 @@ def run_one(cfg: ComparisonConfig, preset: str, seed: int) -> dict:
         "test": _evaluation(test), "dev_curve": curve,
         "policy_config": ckpt["config"], "commit": git_commit(),
     }
-    write_json(result_path(cfg, preset, seed), result)
+    out = result_path(cfg, preset, seed)
+    write_json(out, result)
+    if cfg.commit:
+        commit_result([out], f"comparison {study}: {preset} seed {seed} {result['test']['successes']}/"
+                      f"{result['test']['episodes']} on test seeds ({result['cpu']}, "
+                      f"{'bf16' if result['bf16'] else 'fp32'}, {(result['train_seconds'] or 0) / 60:.0f} min)",
+                      Path(cfg.runs) / ".commit.lock")
     logger.info("%s seed %d: %d/%d on test seeds", preset, seed, result["test"]["successes"],
                 result["test"]["episodes"])
     return result
@@ -256,6 +265,7 @@ def main(argv: list[str] | None = None) -> None:
         r.add_argument("--" + name.replace("_", "-"), type=int, default=getattr(defaults, name))
     for name in ("data_root", "runs", "results"):
         r.add_argument("--" + name.replace("_", "-"), default=getattr(defaults, name))
+    r.add_argument("--commit", action="store_true", help="git commit each result file as it is written")
     r.add_argument("--no-progress", dest="progress", action="store_false")
     rep = sub.add_parser("report", help="rebuild the tables and the figure from the JSON files")
     rep.add_argument("--results", default=None, help="the study folder (default: the recipe's)")
