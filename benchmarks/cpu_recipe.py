@@ -36,8 +36,11 @@ from pathlib import Path
 
 from _common import ROOT, git_commit, recipe_inference, table, write_json
 
+from sim_tasks.seeds import DEV
+
 TASK = "transfer_cube"
-EVAL_SEED = 10_000
+# The development range (sim_tasks.seeds): this study's cells informed the recipe's tuning.
+EVAL_SEED = DEV.start
 RESULT_NAME = re.compile(r"[a-z0-9_]+_seed\d+_step\d{6}\.json")
 
 

@@ -88,6 +88,7 @@ from pathlib import Path
 from _common import ROOT, git_commit, recipe_inference, table, write_json
 
 from experiments.common import commit_result
+from sim_tasks.seeds import DEV
 
 logger = logging.getLogger("table3")
 
@@ -100,7 +101,8 @@ RESOLUTION_CHECK = (240, 320)
 # A training step at 240x320 costs 1.85x one at 120x160 (0.48 against 0.26 s, fewt's recipe step at batch 8,
 # bench_train_step._variant): what --plan prices a resolution with no finished cell at.
 STEP_COST = {RESOLUTION_CHECK: 1.85}
-EVAL_SEED = 10_000
+# The development range (sim_tasks.seeds): this study's cells informed the recipe's tuning.
+EVAL_SEED = DEV.start
 ANALYSIS = ".analysis.npz"  # a cell's Fig. 3 / Fig. 7 inputs (save_analysis), beside its result JSON
 CAM_METHODS = ("gradcam", "layercam")
 SHARD_PARENT = "TABLE3_RUNNER_PID"  # set for each --jobs shard: the runner it dies with (die_with_parent)

@@ -157,7 +157,8 @@ def _rollouts(result: dict) -> list[dict]:
 
 def _evaluation(result: dict) -> dict:
     n = result["episodes"]
-    return {"episodes": n, "successes": round(result["success_rate"] * n), "success_ci95": result["success_ci95"],
+    return {"episodes": n, "successes": round(result["success_rate"] * n),
+            "success_ci95": list(result["success_ci95"]),
             "seed_range": result["seed_range"], "stage_names": result["stage_names"],
             "stage_success_rates": result["stage_success_rates"], "eval_seconds": result["seconds"],
             "rollouts": _rollouts(result)}

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -24,6 +23,7 @@ from sim_tasks.atomic import atomic_write_text
 from sim_tasks.seeds import DEV, TRAIN, range_of
 
 from .checkpoint import file_sha256
+from .stats import wilson_interval
 
 logger = logging.getLogger(__name__)
 
@@ -81,17 +81,6 @@ class EvalConfig:
             raise ValueError(f"n_action_steps must be positive; got {self.n_action_steps}")
         if self.video_format not in ("mp4", "gif"):
             raise ValueError(f"video_format must be 'mp4' or 'gif'; got {self.video_format!r}")
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95% Wilson score interval of a binomial proportion."""
-    if n == 0:
-        return float("nan"), float("nan")
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def rollout(policy, task: str, seed: int, film: bool = False) -> dict[str, Any]:

@@ -8,7 +8,8 @@ an interrupted one restarts cleanly from its own checkpoints):
    laid out over the recipe's 12k steps and cut where the budget ends (``--schedule-steps``): the
    checkpoint there is the recipe's own checkpoint at that step, which transferred the cube more
    often than a cosine squeezed into the budget (docs/results.md);
-3. ``eval_<preset>``: rollouts on held-out seeds (10000, 10001, ...), the recipe's inference mode;
+3. ``eval_<preset>``: rollouts on the first test seeds (``sim_tasks.seeds.TEST``, the same for every
+   run and preset, none of them read by a tuning decision), the recipe's inference mode;
 4. ``report``: ``report.md`` and ``report.html`` with the success table, training curves, the
    alpha plot, a Grad-CAM panel, the FLOPs/params table and a rollout GIF of each policy.
 
@@ -34,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from sim_tasks.atomic import atomic_write_text
+from sim_tasks.seeds import TEST
 
 from .presets import SCALES, make_config
 
@@ -42,7 +44,6 @@ logger = logging.getLogger(__name__)
 __all__ = ["QuickstartConfig", "QuickstartPlan", "plan", "quickstart"]
 
 SCALE = "cpu"
-EVAL_SEED = 10_000
 # Measured by `make demo` on the project's 2-core CPU, 2026-12-15 (runs/quickstart/stages/*.json),
 # three runs: 50 episodes in 203-303 s, 0.24-0.32 s per step, 20 chunk-queue rollouts in 77-104 s,
 # the report in 6-7 s. The plan starts from these; training is then sized on the machine itself.
@@ -219,7 +220,7 @@ def quickstart(cfg: QuickstartConfig) -> dict[str, Any]:
         def do_eval(preset: str = preset) -> dict:
             # Note: the last weights, as the benchmark evaluates; validation loss does not rank closed-loop success.
             r = evaluate(EvalConfig(ckpt=str(out / preset / "last.safetensors"), task=cfg.task,
-                                    episodes=p.eval_episodes, seed=EVAL_SEED + cfg.seed, workers=cfg.workers,
+                                    episodes=p.eval_episodes, seed=TEST.start, workers=cfg.workers,
                                     video_dir=str(out / "videos"), videos=1, video_format="gif",
                                     out=str(out / f"eval_{preset}.json"), progress=cfg.progress))
             return {"path": r["path"], "success_rate": r["success_rate"], "videos": r["videos"]}

@@ -25,6 +25,7 @@ __all__ = [
     "tsdwt_attention",
     "plot_tsdwt_attention",
     "plot_success_distributions",
+    "plot_success_vs_step",
 ]
 
 
@@ -187,4 +188,31 @@ def plot_success_distributions(groups: Mapping[str, Sequence[str | os.PathLike]]
     ax.set_ylim(-5, 105)
     ax.set_title(f"success rate over {over} ({', '.join(str(len(d)) for d in data)} runs)")
     ax.grid(alpha=0.3, axis="y")
+    return _save(fig, out)
+
+
+def plot_success_vs_step(curves: Mapping[str, Mapping[str, Sequence[float]]], out: str | os.PathLike,
+                         threshold: float | None = 0.8, ylabel: str = "success on development seeds (%)",
+                         title: str = "") -> Path:
+    """Success rate against training step, one line per policy with its band.
+
+    Args:
+        curves: ``{label: {"step": [...], "mean": [...], "low": [...], "high": [...]}}``, rates in [0, 1]
+            (the band: e.g. a 95% interval of the mean over training seeds).
+        out: PNG path.
+        threshold: A dashed reference line (``None``: none).
+        ylabel: The y axis label.
+        title: The panel title.
+    """
+    fig, ax = subplots(figsize=(6, 3.8))
+    for label, c in curves.items():
+        step = np.asarray(c["step"])
+        line, = ax.plot(step, 100 * np.asarray(c["mean"]), marker="o", label=label)
+        ax.fill_between(step, 100 * np.asarray(c["low"]), 100 * np.asarray(c["high"]), color=line.get_color(),
+                        alpha=0.15)
+    if threshold is not None:
+        ax.axhline(100 * threshold, color="grey", ls="--", lw=0.8)
+    ax.set(xlabel="training step", ylabel=ylabel, ylim=(-2, 102), title=title)
+    ax.grid(alpha=0.3)
+    ax.legend()
     return _save(fig, out)

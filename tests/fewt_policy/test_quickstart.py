@@ -7,6 +7,9 @@ import numpy as np
 import pytest
 
 pytest.importorskip("mujoco")
+
+from sim_tasks.seeds import TEST  # noqa: E402
+
 pytestmark = [pytest.mark.slow, pytest.mark.mujoco]
 
 
@@ -34,7 +37,7 @@ def test_micro_quickstart_report_and_resume(tmp_path, caplog):
     assert len(gifs) == 2 and all(Image.open(g).n_frames > 10 for g in gifs)
     for preset in ("act", "fewt"):
         result = json.loads((out / f"eval_{preset}.json").read_text())
-        assert result["episodes"] == p.eval_episodes and result["seeds"] == [10_000, 10_001][: p.eval_episodes]
+        assert result["episodes"] == p.eval_episodes and result["seeds"] == TEST.first(2)[: p.eval_episodes]
         assert f"| {preset} |" in md
     assert res["train_act"]["step"] == res["train_fewt"]["step"] == p.steps
     assert "chunks of 100" in md and "120x160" in md  # the cpu recipe's inference and resolution

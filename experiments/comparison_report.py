@@ -1,0 +1,168 @@
+"""The comparison study's report, from its JSON files alone: tables, effects, curve, time to 80%.
+
+Everything here reads the per-rollout records, so the numbers can be recomputed from the files by
+anyone (``python -m experiments.comparison report``).
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+
+from fewt_policy import stats
+
+BASELINE = "act"
+THRESHOLD = 0.8  # the "time to 80%" of the development curve
+
+__all__ = ["curve_summary", "effects", "main_table", "report", "time_to_threshold"]
+
+
+def _pct(k: int, n: int) -> str:
+    lo, hi = stats.wilson_interval(k, n)
+    return f"{100 * k / n:.0f}% ({100 * lo:.0f}-{100 * hi:.0f})"
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def _by_preset(rows: list[dict]) -> dict[str, list[dict]]:
+    out: dict[str, list[dict]] = defaultdict(list)
+    for r in sorted(rows, key=lambda r: r["seed"]):
+        out[r["preset"]].append(r)
+    return dict(out)
+
+
+def test_outcomes(runs: list[dict]) -> dict[int, dict[int, bool]]:
+    """``{training seed: {test rollout seed: success}}`` of one preset's runs."""
+    return {r["seed"]: {ro["seed"]: ro["success"] for ro in r["test"]["rollouts"]} for r in runs}
+
+
+def _precision(runs: list[dict]) -> str:
+    kinds = sorted({f"{r['cpu']}, {'bf16' if r['bf16'] else 'fp32'}" for r in runs})
+    return "; ".join(kinds)
+
+
+def main_table(rows: list[dict]) -> str:
+    """Per preset: pooled test successes with the Wilson interval, each seed's count, minutes, CPU."""
+    out = []
+    for preset, runs in _by_preset(rows).items():
+        k = sum(r["test"]["successes"] for r in runs)
+        n = sum(r["test"]["episodes"] for r in runs)
+        per_seed = ", ".join(f"{r['test']['successes']}/{r['test']['episodes']}" for r in runs)
+        minutes = statistics.median(r["train_seconds"] / 60 for r in runs if r.get("train_seconds"))
+        out.append([preset, str(len(runs)), f"{k}/{n}", _pct(k, n), per_seed, f"{minutes:.0f}", _precision(runs)])
+    return _table(["preset", "training seeds", "test successes", "pooled (Wilson 95%)", "per seed (seeds in order)",
+                   "median train min", "CPU, precision"], out)
+
+
+def effects(rows: list[dict], baseline: str = BASELINE) -> tuple[str, list[dict]]:
+    """Each preset minus ``baseline`` on the training seeds both have: the table and its rows."""
+    groups = _by_preset(rows)
+    if baseline not in groups:
+        return f"(no {baseline} runs yet)", []
+    base = test_outcomes(groups[baseline])
+    table, found = [], []
+    for preset, runs in groups.items():
+        if preset == baseline:
+            continue
+        other = test_outcomes(runs)
+        seeds = sorted(set(base) & set(other))
+        if not seeds:
+            continue
+        boot = stats.paired_bootstrap(base, other)
+        diffs = list(stats.per_seed_differences(base, other).values())
+        rollout_seeds = sorted(set.intersection(*(set(base[s]) & set(other[s]) for s in seeds)))
+        a = [base[s][r] for s in seeds for r in rollout_seeds]
+        b = [other[s][r] for s in seeds for r in rollout_seeds]
+        p_mcnemar, a_only, b_only = stats.mcnemar_exact(a, b)
+        p_fisher = stats.fisher_exact(sum(a), len(a), sum(b), len(b))
+        t = stats.seed_t_interval(base, other) if len(seeds) >= 2 else None
+        sd = statistics.stdev(diffs) if len(diffs) >= 2 else float("nan")
+        need = stats.seeds_needed(sd, boot.estimate) if not math.isnan(sd) else None
+        found.append({"preset": preset, "seeds": seeds, "bootstrap": boot, "t": t, "mcnemar": p_mcnemar,
+                      "fisher": p_fisher, "discordant": (a_only, b_only), "per_seed": diffs, "seeds_needed": need})
+        t_text = f"{100 * t.estimate:+.1f} ({100 * t.low:+.1f} to {100 * t.high:+.1f})" if t else "-"
+        verdict = "resolved" if boot.resolved else ("not resolved" + (f"; ~{need} seeds for 80% power"
+                                                                        if need else ""))
+        table.append([f"{preset} − {baseline}", str(len(seeds)),
+                      f"{100 * boot.estimate:+.1f} ({100 * boot.low:+.1f} to {100 * boot.high:+.1f})", t_text,
+                      ", ".join(f"{100 * d:+.0f}" for d in diffs), f"{p_mcnemar:.3g} ({a_only} vs {b_only})",
+                      f"{p_fisher:.3g}", verdict])
+    header = ["effect (points)", "seeds", "paired bootstrap 95%", "t over seeds 95%", "per seed",
+              "McNemar exact p (only-baseline vs only-other)", "Fisher exact p (pooled)", "verdict"]
+    return _table(header, table), found
+
+
+def curve_summary(runs: list[dict]) -> dict[str, list[float]]:
+    """Mean development success over seeds at each kept step, with a 95% t band over seeds."""
+    from scipy.stats import t
+
+    by_step: dict[int, list[float]] = defaultdict(list)
+    for r in runs:
+        for c in r["dev_curve"]:
+            by_step[c["step"]].append(c["successes"] / c["episodes"])
+    steps = sorted(by_step)
+    out: dict[str, list[float]] = {"step": steps, "mean": [], "low": [], "high": []}
+    for s in steps:
+        v = by_step[s]
+        m = statistics.fmean(v)
+        half = t.ppf(0.975, len(v) - 1) * statistics.stdev(v) / math.sqrt(len(v)) if len(v) > 1 else 0.0
+        out["mean"].append(m)
+        out["low"].append(max(0.0, m - half))
+        out["high"].append(min(1.0, m + half))
+    return out
+
+
+def time_to_threshold(run: dict, threshold: float = THRESHOLD) -> tuple[int, float | None] | None:
+    """The first kept checkpoint at or above ``threshold`` on development seeds: ``(step, minutes)``."""
+    for c in sorted(run["dev_curve"], key=lambda c: c["step"]):
+        if c["successes"] / c["episodes"] >= threshold:
+            return c["step"], (c["train_seconds"] / 60 if c.get("train_seconds") else None)
+    return None
+
+
+def threshold_table(rows: list[dict], threshold: float = THRESHOLD) -> str:
+    out = []
+    for preset, runs in _by_preset(rows).items():
+        hits = [time_to_threshold(r, threshold) for r in runs]
+        reached = [h for h in hits if h is not None]
+        each = ", ".join(f"{h[0]}" if h else "never" for h in hits)
+        if len(reached) * 2 > len(runs):  # the median exists only when most seeds reach it
+            steps = sorted([h[0] for h in hits if h] + [math.inf] * (len(hits) - len(reached)))
+            minutes = sorted([h[1] for h in reached if h[1] is not None] + [math.inf] * (len(hits) - len(reached)))
+            med_step, med_min = statistics.median(steps), statistics.median(minutes)
+            med = f"{med_step:.0f} steps, {med_min:.0f} min"
+        else:
+            med = "not reached by most seeds"
+        out.append([preset, f"{len(reached)}/{len(runs)}", each, med, _precision(runs)])
+    return _table(["preset", f"seeds reaching {100 * threshold:.0f}%", "first step at or above (per seed)",
+                   "median over seeds", "CPU, precision"], out)
+
+
+def plot_curves(rows: list[dict], out: str | Path) -> Path:
+    from fewt_policy.analysis.plots import plot_success_vs_step
+
+    groups = _by_preset(rows)
+    n_dev = sorted({c["episodes"] for r in rows for c in r["dev_curve"]})
+    return plot_success_vs_step({f"{p} ({len(runs)} seeds)": curve_summary(runs) for p, runs in groups.items()}, out,
+                                threshold=THRESHOLD,
+                                title=f"TransferCube, cpu recipe: mean over seeds, 95% t band "
+                                      f"({'/'.join(map(str, n_dev))} dev rollouts per point)")
+
+
+def report(rows: list[dict], figure: str | Path | None = None) -> str:
+    """The markdown report (and the figure, when ``figure`` is given)."""
+    if not rows:
+        return "(no finished runs)"
+    parts = ["### Test seeds: success per preset", main_table(rows), "",
+             "### Effects against ACT (paired by training seed and rollout seed)", effects(rows)[0], "",
+             f"### Time to {100 * THRESHOLD:.0f}% on development seeds", threshold_table(rows)]
+    if figure:
+        parts += ["", f"figure: {plot_curves(rows, figure)}"]
+    return "\n".join(parts)

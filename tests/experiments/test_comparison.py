@@ -1,0 +1,81 @@
+"""experiments.comparison: a tiny study end to end (own demonstrations, dev curve, test rollouts), a
+rerun that skips, and the report's numbers recomputed from the per-rollout records."""
+
+import json
+import math
+
+import pytest
+
+from experiments import comparison
+from experiments.comparison_report import effects, main_table, report, time_to_threshold
+from fewt_policy import stats
+from sim_tasks.seeds import DEV, TEST, TRAIN, demo_seeds
+
+
+def _cfg(tmp_path, **kw):
+    base = dict(seeds=[2], presets=["act", "fewt"], steps=4, keep_every=2, demos=2, dev_episodes=1,
+                test_episodes=1, workers=1, data_root=str(tmp_path / "data"), runs=str(tmp_path / "runs"),
+                results=str(tmp_path / "results"), progress=False)
+    return comparison.ComparisonConfig(**{**base, **kw})
+
+
+@pytest.mark.slow
+@pytest.mark.mujoco
+def test_tiny_study_records_every_rollout_and_skips_on_rerun(tmp_path):
+    cfg = _cfg(tmp_path)
+    assert cfg.study() != comparison.ComparisonConfig().study()  # a smoke run never mixes with the real study
+    done = comparison.run(cfg)
+    assert [(r["preset"], r["seed"]) for r in done] == [("act", 2), ("fewt", 2)]
+    for r in done:
+        saved = json.loads(comparison.result_path(cfg, r["preset"], 2).read_text())
+        assert saved["test"] == r["test"]
+        # the run's own demonstrations, from its block of the training range, the same for both presets
+        assert saved["data_seeds"] == done[0]["data_seeds"] and all(s in demo_seeds(2) for s in saved["data_seeds"])
+        assert [c["step"] for c in saved["dev_curve"]] == [2, 4]
+        for c in saved["dev_curve"]:
+            assert [ro["seed"] for ro in c["rollouts"]] == [DEV.start] and c["seed_range"] == "dev"
+        rollouts = saved["test"]["rollouts"]
+        assert [ro["seed"] for ro in rollouts] == TEST.first(1) and saved["test"]["seed_range"] == "test"
+        assert saved["test"]["successes"] == sum(ro["success"] for ro in rollouts)
+        assert saved["cpu"] and saved["bf16"] in (True, False) and saved["step"] == 4
+    mtimes = {p: p.stat().st_mtime_ns for p in (tmp_path / "results").rglob("*.json")}
+    assert comparison.run(cfg) == []
+    assert {p: p.stat().st_mtime_ns for p in (tmp_path / "results").rglob("*.json")} == mtimes
+
+
+def test_config_refuses_bad_values(tmp_path):
+    with pytest.raises(ValueError, match="unknown presets"):
+        _cfg(tmp_path, presets=["nope"])
+    with pytest.raises(ValueError, match="run must be an int"):
+        _cfg(tmp_path, seeds=[len(TRAIN)])
+    with pytest.raises(ValueError, match="dev_episodes must be a positive int"):
+        _cfg(tmp_path, dev_episodes=0)
+    assert comparison.ComparisonConfig(steps=None).kept_steps() == [3000, 6000, 9000, 12000]
+
+
+def _row(preset, seed, successes, dev=(0.5, 0.9)):
+    rollouts = [{"seed": TEST.start + i, "max_stage": 4 if ok else 1, "success": ok} for i, ok in enumerate(successes)]
+    curve = [{"step": 3000 * (i + 1), "train_seconds": 600.0 * (i + 1), "episodes": 10, "successes": round(10 * v)}
+             for i, v in enumerate(dev)]
+    return {"preset": preset, "seed": seed, "test": {"episodes": len(successes), "successes": sum(successes),
+                                                      "rollouts": rollouts},
+            "dev_curve": curve, "train_seconds": 2400.0, "cpu": "AVX2 only", "bf16": False}
+
+
+def test_report_recomputes_from_the_rollouts():
+    act = [[True] * 5 + [False] * 5, [True] * 6 + [False] * 4]
+    fewt = [[True] * 8 + [False] * 2, [True] * 7 + [False] * 3]
+    rows = [_row("act", s, a) for s, a in zip((1, 2), act)] + [_row("fewt", s, f, dev=(0.8, 1.0))
+                                                              for s, f in zip((1, 2), fewt)]
+    table = main_table(rows)
+    assert "| act | 2 | 11/20 |" in table and "| fewt | 2 | 15/20 |" in table and "AVX2 only, fp32" in table
+    _, found = effects(rows)
+    (e,) = found
+    # fewt succeeds wherever act does, plus 4 seeds: McNemar on (0 only-act, 4 only-fewt) = 2 * 0.5^4
+    assert e["discordant"] == (0, 4) and e["mcnemar"] == pytest.approx(2 * 0.5 ** 4)
+    assert e["fisher"] == pytest.approx(stats.fisher_exact(11, 20, 15, 20))
+    assert e["bootstrap"].estimate == pytest.approx(0.2) and e["per_seed"] == pytest.approx([0.3, 0.1])
+    assert time_to_threshold(rows[0]) == (6000, 20.0) and time_to_threshold(rows[2]) == (3000, 10.0)
+    text = report(rows)
+    assert "fewt − act" in text and "6000 steps, 20 min" in text and "3000 steps, 10 min" in text
+    assert not math.isnan(e["bootstrap"].low)

@@ -1,0 +1,101 @@
+"""fewt_policy.stats against closed forms and published values."""
+
+import math
+
+import pytest
+
+from fewt_policy import stats
+
+
+def test_fisher_exact_matches_the_hypergeometric_closed_form():
+    # Fisher's tea tasting table [[3, 1], [1, 3]]: tables at least as extreme have 1, 16, 16, 1 of
+    # the C(8, 4) = 70 equally likely arrangements.
+    assert stats.fisher_exact(3, 4, 1, 4) == pytest.approx(34 / 70)
+
+
+def test_fisher_exact_reproduces_the_held_out_rerun():
+    # 37/50 on fresh data against the three published runs' 135/150: p = 0.009 (the trust issue).
+    assert stats.fisher_exact(37, 50, 135, 150) == pytest.approx(0.009, abs=5e-4)
+
+
+def test_mcnemar_uses_only_discordant_pairs():
+    a = [True] * 10 + [False] * 5 + [True] * 3
+    b = [True] * 10 + [True] * 5 + [False] * 0 + [True] * 3
+    p, a_only, b_only = stats.mcnemar_exact(a, b)
+    assert (a_only, b_only) == (0, 5)
+    assert p == pytest.approx(2 * 0.5 ** 5)  # both tails of Binomial(5, 1/2) at 0 and 5
+    assert stats.mcnemar_exact([True, False], [True, False])[0] == 1.0
+    with pytest.raises(ValueError, match="equal lengths"):
+        stats.mcnemar_exact([True], [True, False])
+
+
+def test_binomial_test_closed_form():
+    assert stats.binomial_test(0, 5, 0.5) == pytest.approx(0.0625)
+    assert stats.binomial_test(3, 3, 0.5) == pytest.approx(0.25)
+    with pytest.raises(ValueError, match="0 <= successes <= n"):
+        stats.binomial_test(4, 3, 0.5)
+
+
+def test_wilson_interval_closed_form():
+    lo, hi = stats.wilson_interval(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(1.96 ** 2 / (10 + 1.96 ** 2))
+
+
+def _outcomes(rates_by_seed: dict[int, float], n: int = 100) -> dict[int, dict[int, bool]]:
+    """Deterministic outcomes: the first round(rate * n) rollout seeds succeed."""
+    return {s: {20_000 + i: i < round(r * n) for i in range(n)} for s, r in rates_by_seed.items()}
+
+
+def test_seed_t_interval_closed_form():
+    a = _outcomes({1: 0.5, 2: 0.5, 3: 0.5})
+    b = _outcomes({1: 0.6, 2: 0.7, 3: 0.8})
+    e = stats.seed_t_interval(a, b)
+    half = 4.302653 * 0.1 / math.sqrt(3)  # t(0.975, df 2) * sd / sqrt(n)
+    assert e.estimate == pytest.approx(0.2) and e.low == pytest.approx(0.2 - half, abs=1e-5)
+    assert e.high == pytest.approx(0.2 + half, abs=1e-5) and not e.resolved
+
+
+def test_paired_bootstrap_degenerate_and_paired_cases():
+    same = _outcomes({1: 0.6, 2: 0.4})
+    e = stats.paired_bootstrap(same, same, draws=500)
+    assert (e.estimate, e.low, e.high) == (0.0, 0.0, 0.0)
+    e = stats.paired_bootstrap(_outcomes({1: 0.0, 2: 0.0}), _outcomes({1: 1.0, 2: 1.0}), draws=500)
+    assert (e.estimate, e.low, e.high) == (1.0, 1.0, 1.0) and e.resolved
+
+
+def test_paired_bootstrap_widens_with_the_spread_between_seeds():
+    # Same pooled difference (+0.1), once constant over seeds and once spread: the spread must show.
+    a = _outcomes(dict.fromkeys(range(5), 0.5))
+    steady = stats.paired_bootstrap(a, _outcomes(dict.fromkeys(range(5), 0.6)))
+    spread = stats.paired_bootstrap(a, _outcomes(dict(enumerate([0.3, 0.9, 0.4, 0.8, 0.6]))))
+    assert steady.estimate == pytest.approx(0.1) and spread.estimate == pytest.approx(0.1)
+    assert spread.high - spread.low > 2 * (steady.high - steady.low)
+    assert steady.resolved and not spread.resolved
+
+
+def test_paired_bootstrap_pairs_rollouts_by_seed():
+    # b succeeds exactly where a does, plus 10 more rollout seeds: every pair moves one way, so the
+    # paired interval is much tighter than two independent binomials' would be.
+    a = _outcomes({1: 0.5, 2: 0.5, 3: 0.5, 4: 0.5})
+    b = _outcomes({1: 0.6, 2: 0.6, 3: 0.6, 4: 0.6})
+    e = stats.paired_bootstrap(a, b)
+    independent_half = 1.96 * math.sqrt(2 * 0.25 / 400)
+    assert e.high - e.low < independent_half
+
+
+def test_only_shared_seeds_are_compared():
+    a = _outcomes({1: 0.5, 2: 0.5})
+    b = _outcomes({2: 0.7, 3: 0.9})
+    assert stats.per_seed_differences(a, b) == {2: pytest.approx(0.2)}
+    with pytest.raises(ValueError, match="no training seed in common"):
+        stats.paired_bootstrap(_outcomes({1: 0.5}), _outcomes({2: 0.5}))
+    with pytest.raises(ValueError, match="two or more seeds"):
+        stats.seed_t_interval(a, b)
+
+
+def test_seeds_needed_closed_form():
+    # n = ((z_0.975 + z_0.8) * sd / effect)^2 = (2.8016 * 1)^2 = 7.85 -> 8
+    assert stats.seeds_needed(0.1, 0.1) == 8
+    assert stats.seeds_needed(0.2, 0.1) == math.ceil((2.80158 * 2) ** 2)
+    assert stats.seeds_needed(0.1, 0.0) is None
+    assert stats.seeds_needed(0.05, -0.1) == 2
