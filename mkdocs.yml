@@ -9,6 +9,7 @@ nav:
   - Sim tasks: sim_tasks.md
   - Benchmarks: benchmarks.md
   - Results: results.md
+  - Results log: results/log.md
 plugins:
   - search
   - mkdocstrings:

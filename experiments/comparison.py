@@ -38,7 +38,8 @@ from pathlib import Path
 
 from sim_tasks.seeds import DEV, TEST, demo_seeds
 
-from .common import commit_result, cpu_kind, cpu_model, git_commit, recipe_inference, write_json
+from .common import ROOT, commit_result, cpu_kind, cpu_model, git_commit, recipe_inference, write_json
+from .comparison_report import headline, replace_block, report
 
 logger = logging.getLogger(__name__)
 
@@ -255,6 +256,32 @@ def load_results(results: Path) -> list[dict]:
     return sorted(rows, key=lambda r: (r["preset"], r["seed"]))
 
 
+def doc_blocks(folder: Path, planned_seeds: int) -> list[tuple[Path, str, str]]:
+    """What the study writes into the docs, from its JSON files alone: ``(file, block name, content)``."""
+    rows = load_results(folder)
+    text = report(rows)
+    if rows:
+        text += (f"\n\n![success against step on development seeds, mean over training seeds]"
+                 f"(figures/comparison_{folder.name}.png)")
+    return [(ROOT / "docs" / "results.md", "comparison-report", text),
+            (ROOT / "README.md", "comparison-headline", headline(rows, planned_seeds))]
+
+
+def write_report(folder: Path, planned_seeds: int) -> str:
+    """Rebuild the study's blocks in docs/results.md and README.md, and its figure, from the JSON files."""
+    from sim_tasks.atomic import atomic_write_text
+
+    from .comparison_report import plot_curves
+
+    rows = load_results(folder)
+    if rows:
+        plot_curves(rows, ROOT / "docs" / "figures" / f"comparison_{folder.name}.png")
+    blocks = doc_blocks(folder, planned_seeds)
+    for path, block, content in blocks:
+        atomic_write_text(path, replace_block(path.read_text(), block, content))
+    return blocks[0][2]
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(prog="python -m experiments.comparison", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -270,7 +297,9 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--no-progress", dest="progress", action="store_false")
     rep = sub.add_parser("report", help="rebuild the tables and the figure from the JSON files")
     rep.add_argument("--results", default=None, help="the study folder (default: the recipe's)")
-    rep.add_argument("--figure", default=None)
+    rep.add_argument("--write", action="store_true",
+                     help="also write the tables into docs/results.md, the headline into README.md and the figure "
+                          "to docs/figures/comparison_<study>.png")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -279,10 +308,8 @@ def main(argv: list[str] | None = None) -> None:
         run(cfg)
         print(Path(cfg.results) / cfg.study())
     else:
-        from .comparison_report import report
-
         folder = Path(args.results) if args.results else Path(defaults.results) / defaults.study()
-        print(report(load_results(folder), figure=args.figure))
+        print(write_report(folder, len(defaults.seeds)) if args.write else report(load_results(folder)))
 
 
 if __name__ == "__main__":

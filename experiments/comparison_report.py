@@ -17,7 +17,7 @@ from fewt_policy import stats
 BASELINE = "act"
 THRESHOLD = 0.8  # the "time to 80%" of the development curve
 
-__all__ = ["curve_summary", "effects", "main_table", "report", "time_to_threshold"]
+__all__ = ["curve_summary", "effects", "headline", "main_table", "replace_block", "report", "time_to_threshold"]
 
 
 def _pct(k: int, n: int) -> str:
@@ -156,13 +156,45 @@ def plot_curves(rows: list[dict], out: str | Path) -> Path:
                                       f"({'/'.join(map(str, n_dev))} dev rollouts per point)")
 
 
-def report(rows: list[dict], figure: str | Path | None = None) -> str:
-    """The markdown report (and the figure, when ``figure`` is given)."""
+def report(rows: list[dict]) -> str:
+    """The markdown report."""
     if not rows:
         return "(no finished runs)"
-    parts = ["### Test seeds: success per preset", main_table(rows), "",
-             "### Effects against ACT (paired by training seed and rollout seed)", effects(rows)[0], "",
-             f"### Time to {100 * THRESHOLD:.0f}% on development seeds", threshold_table(rows)]
-    if figure:
-        parts += ["", f"figure: {plot_curves(rows, figure)}"]
+    parts = ["#### Test seeds: success per preset", main_table(rows), "",
+             "#### Effects against ACT (paired by training seed and rollout seed)", effects(rows)[0], "",
+             f"#### Time to {100 * THRESHOLD:.0f}% on development seeds", threshold_table(rows)]
     return "\n".join(parts)
+
+
+def headline(rows: list[dict], planned_seeds: int) -> str:
+    """The README's sentence: pooled test successes per preset with intervals, the effects, the CPU."""
+    if not rows:
+        return "no run has finished yet."
+    groups = _by_preset(rows)
+    parts = []
+    for preset, runs in groups.items():
+        k = sum(r["test"]["successes"] for r in runs)
+        n = sum(r["test"]["episodes"] for r in runs)
+        parts.append(f"`{preset}` {k}/{n}, {_pct(k, n)}")
+    minutes = statistics.median(r["train_seconds"] / 60 for r in rows if r.get("train_seconds"))
+    done = ", ".join(f"{len(runs)}" for runs in groups.values())
+    text = (f"{done} of {planned_seeds} training runs finished ({', '.join(groups)}); pooled over them, on the "
+            f"test seeds: {'; '.join(parts)} (Wilson 95%). Trained on {_precision(rows)}, median "
+            f"{minutes:.0f} minutes per run.")
+    found = effects(rows)[1]
+    for e in found:
+        b = e["bootstrap"]
+        verdict = "resolved" if b.resolved else "not resolved"
+        text += (f" {e['preset']} − act: {100 * b.estimate:+.0f} points (paired bootstrap 95%: "
+                 f"{100 * b.low:+.0f} to {100 * b.high:+.0f}, {len(e['seeds'])} seeds), {verdict}.")
+    return text
+
+
+def replace_block(text: str, name: str, content: str) -> str:
+    """``text`` with what lies between ``<!-- name -->`` and ``<!-- /name -->`` replaced by ``content``."""
+    start, end = f"<!-- {name} -->", f"<!-- /{name} -->"
+    if text.count(start) != 1 or text.count(end) != 1:
+        raise ValueError(f"expected one {start} ... {end} block; found {text.count(start)} and {text.count(end)}")
+    head, rest = text.split(start)
+    _, tail = rest.split(end)
+    return f"{head}{start}\n{content.strip()}\n{end}{tail}"

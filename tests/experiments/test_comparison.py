@@ -7,7 +7,7 @@ import math
 import pytest
 
 from experiments import comparison
-from experiments.comparison_report import effects, main_table, report, time_to_threshold
+from experiments.comparison_report import effects, headline, main_table, replace_block, report, time_to_threshold
 from fewt_policy import stats
 from sim_tasks.seeds import DEV, TEST, TRAIN, demo_seeds
 
@@ -79,3 +79,13 @@ def test_report_recomputes_from_the_rollouts():
     text = report(rows)
     assert "fewt − act" in text and "6000 steps, 20 min" in text and "3000 steps, 10 min" in text
     assert not math.isnan(e["bootstrap"].low)
+    line = headline(rows, 5)
+    assert line.startswith("2, 2 of 5 training runs finished") and "`fewt` 15/20, 75%" in line
+    assert "fewt − act: +20 points" in line and "AVX2 only, fp32" in line
+    assert headline([], 5) == "no run has finished yet."
+
+
+def test_replace_block_needs_exactly_one_block():
+    assert replace_block("a <!-- x -->old<!-- /x --> b", "x", "new") == "a <!-- x -->\nnew\n<!-- /x --> b"
+    with pytest.raises(ValueError, match="expected one"):
+        replace_block("no block here", "x", "new")
