@@ -229,7 +229,14 @@ def run_one(cfg: ComparisonConfig, preset: str, seed: int) -> dict:
     out = result_path(cfg, preset, seed)
     write_json(out, result)
     if cfg.commit:
-        commit_result([out], f"comparison {study}: {preset} seed {seed} {result['test']['successes']}/"
+        paths = [out]
+        if out.parent.resolve() == (ROOT / ComparisonConfig().results / study).resolve():
+            # The published study: its blocks in README.md and docs/results.md are rebuilt from the JSON
+            # files and committed with them (tests/experiments/test_published_numbers.py holds them equal).
+            write_report(out.parent, len(ComparisonConfig().seeds))
+            docs = ROOT / "docs"
+            paths += [ROOT / "README.md", docs / "results.md", docs / "figures" / f"comparison_{study}.png"]
+        commit_result(paths, f"comparison {study}: {preset} seed {seed} {result['test']['successes']}/"
                       f"{result['test']['episodes']} on test seeds ({result['cpu']}, "
                       f"{'bf16' if result['bf16'] else 'fp32'}, {(result['train_seconds'] or 0) / 60:.0f} min)",
                       Path(cfg.runs) / ".commit.lock")
