@@ -8,6 +8,7 @@ nav:
   - Policy training: training.md
   - Sim tasks: sim_tasks.md
   - Benchmarks: benchmarks.md
+  - Benchmarks log: benchmarks/log.md
   - Results: results.md
   - Results log: results/log.md
 plugins:
