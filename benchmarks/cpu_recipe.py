@@ -8,7 +8,8 @@ Protocol (issue "Policies that see and succeed"):
   (recorded into ``--data`` when missing);
 - training: ``fewt train --preset P --scale cpu`` with nothing else set (the recipe's steps,
   schedule, augmentation and precision), keeping a checkpoint every ``--keep-every`` steps;
-- evaluation: each kept checkpoint on held-out seeds 10000, 10001, ... (the same for every preset)
+- evaluation: each kept checkpoint on development seeds 10000, 10001, ... (``sim_tasks.seeds.DEV``; the same
+  for every preset)
   with the checkpoint's own inference mode (the recipe's temporal ensembling): ``--curve-episodes``
   rollouts for the intermediate checkpoints, ``--episodes`` (50) for the final one.
 
@@ -96,6 +97,8 @@ def evaluate_checkpoint(path: Path, preset: str, seed: int, episodes: int, worke
         "successes": round(r["success_rate"] * r["episodes"]), "success_rate": r["success_rate"],
         "success_ci95": r["success_ci95"], "stage_success_rates": r["stage_success_rates"],
         "mean_max_reward": r["mean_max_reward"], "inference": inference,
+        "rollouts": [{"seed": int(ep["seed"]), "max_stage": int(ep["max_stage"]), "success": bool(ep["success"])}
+                     for ep in r["per_episode"]],  # per rollout seed: any two rows on the same seeds pair
         "eval_seconds": r["seconds"], "policy_config": ckpt["config"], "commit": git_commit(),
     }
     write_json(out, result)
