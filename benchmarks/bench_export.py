@@ -25,7 +25,7 @@ def measure(preset: str, scale: str, threads: int, repeats: int) -> list[str]:
     from fewt_policy import make_policy
     from fewt_policy.export import check_onnx, example_inputs, export_onnx, input_names
 
-    policy = make_policy(preset, scale).eval()
+    policy = make_policy(preset, scale, load_pretrained=False).eval()  # random weights: latency and parity only
     cfg = policy.config
     obs = dict(zip(input_names(policy), example_inputs(policy, batch=1)))
     fp32 = median_ms(lambda: policy.predict_action_chunk(obs), repeats)

@@ -53,7 +53,7 @@ def ours(preset: str, scale: str, image_size, repeats: int) -> dict:
     from fewt_policy import make_policy
 
     torch.manual_seed(0)
-    policy = make_policy(preset, scale, image_size=tuple(image_size))
+    policy = make_policy(preset, scale, load_pretrained=False, image_size=tuple(image_size))  # timing: random weights
     cfg = policy.config
     batch = {
         "qpos": torch.randn(BATCH, cfg.state_dim),

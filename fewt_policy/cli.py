@@ -308,7 +308,8 @@ def _add_train(sub) -> None:
     _options(p, TrainConfig,
              data=dict(help="directory of episode_*.hdf5, or a LeRobotDataset root"),
              preset=dict(choices=sorted(PRESETS)),
-             scale=dict(choices=sorted(SCALES), help=recipe),
+             scale=dict(choices=["auto", *sorted(SCALES)],
+                        help=f"the recipe; auto: full where CUDA is available, else cpu. {recipe}"),
              steps=dict(type=int, help="gradient steps (default: the scale's recipe)"),
              schedule_steps=dict(type=int, help="lay the lr schedule out over this many steps and stop after "
                                  "--steps of it (default: --steps)"),
@@ -328,7 +329,11 @@ def _add_train(sub) -> None:
              device=dict(choices=["auto", "cpu", "cuda"]),
              resume=dict(action="store_true", help="continue from OUT/last.safetensors (or a legacy last.pt)"),
              overwrite=dict(action="store_true", help="start again in an OUT that holds a run, replacing it "
-                            "(without this or --resume such an OUT is refused)"))
+                            "(without this or --resume such an OUT is refused)"),
+             resize=dict(action="store_true", help="resize episodes recorded at another size to the policy's "
+                         "image_size (without it such data is refused)"),
+             backbone_weights=dict(metavar="FILE", help="a local ImageNet weight file for the backbone, in timm's "
+                                   "key layout (the full recipe without internet)"))
     p.add_argument("--set", type=parse_override, action="append", metavar="KEY=VALUE",
                    help="override a policy config field (JSON value), repeatable "
                    "(default: the preset's and scale's values)")

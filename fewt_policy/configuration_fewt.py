@@ -38,8 +38,14 @@ class FEWTConfig:
         cameras: Camera names, in the order the images are stacked.
         image_size: ``(H, W)`` of the images the policy sees; datasets resize to it.
         backbone: timm model name of the image backbone (a ResNet).
-        pretrained_backbone: Load ImageNet weights through timm (needs internet); random init by
-            default.
+        pretrained_backbone: Start the backbone from ImageNet weights (the ``full`` recipe, as ACT):
+            ``backbone_weights`` when set, else the weights of ``backbone``'s timm tag from the
+            Hugging Face hub (or its local cache). Random init by default. A checkpoint holds the
+            trained weights, so loading one never fetches these again.
+        backbone_weights: A local weight file (``.safetensors``, ``.pth`` or ``.bin``) in timm's key
+            layout for ``backbone`` (e.g. timm's ``resnet18.tv_in1k`` ``model.safetensors``), read
+            through timm's ``pretrained_cfg_overlay``: for machines without internet. Needs
+            ``pretrained_backbone=True``.
         backbone_norm: Normalisation layers of the backbone.
 
             - ``"frozen_batchnorm"``: ACT's choice. BatchNorm with its statistics and affine terms
@@ -119,6 +125,7 @@ class FEWTConfig:
     # Vision backbone.
     backbone: str = "resnet18"
     pretrained_backbone: bool = False
+    backbone_weights: str | None = None
     backbone_norm: str = "auto"
     backbone_output_stride: int = 32
     backbone_attn: str = "none"
@@ -191,6 +198,9 @@ class FEWTConfig:
                 "frozen BatchNorm is an identity and freezes timm's zero-initialised residual scales at 0, so the "
                 "residual branches can never learn; use 'batchnorm', 'groupnorm' or 'auto'"
             )
+        if self.backbone_weights is not None and not self.pretrained_backbone:
+            raise ValueError(f"FEWTConfig.backbone_weights={self.backbone_weights!r} needs pretrained_backbone=True "
+                             "(the file is the pretrained backbone)")
         if self.backbone_norm == "groupnorm" and self.pretrained_backbone:
             raise ValueError(
                 "FEWTConfig.backbone_norm='groupnorm' has no ImageNet weights to load (they were trained with "

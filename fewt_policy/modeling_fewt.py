@@ -28,6 +28,7 @@ import math
 from collections import deque
 from collections.abc import Mapping
 from functools import partial
+from pathlib import Path
 
 import torch
 import torch.nn.functional as F
@@ -46,6 +47,7 @@ __all__ = [
     "FEWT",
     "FEWTPolicy",
     "InferenceGraph",
+    "PretrainedWeightsError",
     "SinePositionEmbedding2d",
     "TemporalEnsembler",
     "build_backbone",
@@ -207,26 +209,50 @@ class DecoderLayer(nn.Module):
         return x if self.pre_norm else self.norm3(x)
 
 
-def build_backbone(config: FEWTConfig) -> nn.Module:
+class PretrainedWeightsError(RuntimeError):
+    """The pretrained backbone weights that a config asks for cannot be loaded."""
+
+
+def build_backbone(config: FEWTConfig, load_pretrained: bool = True) -> nn.Module:
     """A timm ResNet feature extractor with the configured norm (see ``FEWTConfig.backbone_norm``)
-    and attention block."""
+    and attention block.
+
+    With ``config.pretrained_backbone`` the ImageNet weights are loaded (``backbone_weights``, or
+    timm's hub) unless ``load_pretrained`` is False: a checkpoint about to be loaded holds them.
+    """
     import timm
     from timm.layers import freeze_batch_norm_2d
 
     attn_cls = {"ema": EMA, "fe_ema": FEEMA}.get(config.backbone_attn)
     norm = config.resolved_backbone_norm
-    kwargs: dict = dict(pretrained=config.pretrained_backbone, num_classes=0, global_pool="",
+    pretrained = config.pretrained_backbone and load_pretrained
+    kwargs: dict = dict(pretrained=pretrained, num_classes=0, global_pool="",
                         output_stride=config.backbone_output_stride)
+    if pretrained and config.backbone_weights is not None:
+        if not Path(config.backbone_weights).is_file():
+            raise PretrainedWeightsError(f"backbone_weights={config.backbone_weights!r}: no such file")
+        kwargs["pretrained_cfg_overlay"] = dict(file=str(config.backbone_weights))
     if norm == "groupnorm":
         kwargs["norm_layer"] = group_norm
     if attn_cls is not None and config.backbone_attn_placement == "blocks":
         kwargs["block_args"] = dict(attn_layer=partial(attn_cls, factor=config.backbone_attn_factor))
-        if config.pretrained_backbone:
+        if pretrained:
             kwargs["pretrained_strict"] = False  # the attention weights are new
-    backbone = timm.create_model(config.backbone, **kwargs)
+    try:
+        backbone = timm.create_model(config.backbone, **kwargs)
+    except (OSError, RuntimeError, ValueError) as err:  # hub unreachable, no cache, a damaged or foreign file
+        if not pretrained:
+            raise
+        source = config.backbone_weights or f"the Hugging Face hub (timm {config.backbone!r})"
+        raise PretrainedWeightsError(
+            f"cannot load ImageNet weights for {config.backbone!r} from {source}: {type(err).__name__}: "
+            f"{str(err).splitlines()[0][:200] if str(err) else ''}. Without internet, pass a local file in timm's "
+            f"key layout: fewt train --backbone-weights FILE (FEWTConfig.backbone_weights), or put timm's "
+            f"{config.backbone} weights in the Hugging Face cache") from err
     if norm == "frozen_batchnorm":
         backbone = freeze_batch_norm_2d(backbone)
-        check_frozen_scales(backbone)
+        if pretrained:  # else a checkpoint's weights are about to replace these
+            check_frozen_scales(backbone)
     if attn_cls is not None and config.backbone_attn_placement == "layer4":
         insert_block(backbone, "layer4", attn_cls(backbone.num_features, factor=config.backbone_attn_factor))
     return backbone
@@ -243,7 +269,7 @@ class FEWT(nn.Module):
         config: The policy configuration.
     """
 
-    def __init__(self, config: FEWTConfig) -> None:
+    def __init__(self, config: FEWTConfig, load_pretrained: bool = True) -> None:
         super().__init__()
         self.config = config
         d = config.hidden_dim
@@ -261,7 +287,7 @@ class FEWT(nn.Module):
             self.register_buffer("vae_pos", sinusoid_table(n_vae_tokens, d)[None], persistent=False)
 
         # Images.
-        self.backbone = build_backbone(config)
+        self.backbone = build_backbone(config, load_pretrained)
         self.input_proj = nn.Conv2d(self.backbone.num_features, d, kernel_size=1)
         self.image_pos = SinePositionEmbedding2d(d)
 
@@ -422,12 +448,16 @@ class FEWTPolicy(nn.Module):
     Args:
         config: The policy configuration.
         stats: Optional normalisation statistics (see :meth:`set_normalization`).
+        load_pretrained: Load the ImageNet backbone weights that ``config.pretrained_backbone`` asks
+            for. False builds the same network without them, for a checkpoint's weights to fill
+            (``fewt_policy.train.load_policy``) or to count parameters and FLOPs.
     """
 
-    def __init__(self, config: FEWTConfig, stats: Mapping[str, Mapping[str, torch.Tensor]] | None = None) -> None:
+    def __init__(self, config: FEWTConfig, stats: Mapping[str, Mapping[str, torch.Tensor]] | None = None,
+                 load_pretrained: bool = True) -> None:
         super().__init__()
         self.config = config
-        self.model = FEWT(config)
+        self.model = FEWT(config, load_pretrained)
         dims = {QPOS: config.state_dim, ACTIONS: config.action_dim, IMU: config.imu_dim}
         for key in self._stat_keys:
             dim = dims[key]

@@ -74,17 +74,22 @@ class Scale:
         FEWTConfig().replace(**self.policy)  # every override names a field and validates
 
 
-# `full` is ACT's recipe at 480x640 (10k steps of batch 8, constant lr 1e-5, chunk queue).
-# `cpu` trains from scratch on a 2-core CPU in about an hour (measured in docs/results.md):
-# 120x160 images (ResNet18 layer4 gives 4x5 tokens per camera), width 128, 2+2 encoder layers,
-# a 20x larger learning rate with warm-up and cosine decay, bf16 autocast (AMX), and the chunk
-# queue (100 actions per query) at evaluation: ACT's temporal ensembling took the same checkpoint
-# from 8/10 to 1/10 successes (docs/results.md). No image augmentation: a 4 px random shift
-# (DrQ's) held FEWT at 29/50 transfers after 12k steps; without it the same run reached 48/50.
-# 10 of the 50 demonstrations stay held out for the validation loss: training on all 50 (digest
-# 523dcc3d) transferred 41/50 (FEWT) and 37/50 (ACT) against 48/50 and 39/50 (docs/results.md).
+# `full` is ACT's published recipe (tonyzhaozh/act README and code; ../shared/reference facts are
+# cited in tests/fewt_policy/test_presets.py): torchvision's ImageNet ResNet18 (timm's
+# resnet18.tv_in1k) with frozen BatchNorm, 480x640, the FEWTConfig defaults (width 512, FFN 3200,
+# 4 encoder layers, chunk 100, KL 10, AdamW lr 1e-5 for the backbone and the rest, no schedule,
+# batch 8), 10k steps (2000 of ACT's 5-step epochs), fp32, evaluated with ACT's temporal
+# ensembling (k = 0.01). `cpu` trains from scratch on a 2-core CPU in about an hour: 120x160
+# images (ResNet18 layer4 gives 4x5 tokens per camera), width 128, 2+2 encoder layers, a 20x
+# larger learning rate with warm-up and cosine decay, bf16 autocast where native, the chunk queue
+# at evaluation and no image augmentation; docs/training.md ("Scales: whole recipes") says why.
 SCALES: dict[str, Scale] = {
-    "full": Scale(policy={}, steps=10_000, description="ACT's settings: 480x640, width 512, 10k steps"),
+    "full": Scale(
+        policy=dict(backbone="resnet18.tv_in1k", pretrained_backbone=True, temporal_ensemble_coeff=0.01),
+        steps=10_000,
+        description="ACT's published recipe: ImageNet ResNet18 (frozen BN), 480x640, width 512, lr 1e-5, "
+                    "batch 8, 10k steps; a GPU's job (about 5 s per step on a 2-core CPU)",
+    ),
     "cpu": Scale(
         policy=dict(
             image_size=(120, 160),
@@ -98,7 +103,7 @@ SCALES: dict[str, Scale] = {
             lr_schedule="cosine",
             lr_warmup_steps=500,
             grad_clip_norm=10.0,
-            augment_shift=0,  # stated, not defaulted: the shift was the recipe until 2026-12-15
+            augment_shift=0,  # stated, not defaulted: a shift is the usual choice, and measured worse here
         ),
         steps=12_000,
         bf16=True,
@@ -119,6 +124,7 @@ def make_config(preset: str, scale: str = "full", **overrides: Any) -> FEWTConfi
     return config.replace(**merged)
 
 
-def make_policy(preset: str, scale: str = "full", **overrides: Any) -> FEWTPolicy:
-    """Build a randomly initialised (or ImageNet-backbone, with pretrained_backbone=True) policy."""
-    return FEWTPolicy(make_config(preset, scale, **overrides))
+def make_policy(preset: str, scale: str = "full", *, load_pretrained: bool = True, **overrides: Any) -> FEWTPolicy:
+    """Build the preset's policy: ImageNet backbone weights where the recipe starts from them (``full``), unless
+    ``load_pretrained`` is False (the same network, random weights: for counting parameters and FLOPs)."""
+    return FEWTPolicy(make_config(preset, scale, **overrides), load_pretrained=load_pretrained)

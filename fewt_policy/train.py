@@ -44,7 +44,7 @@ from .configuration_fewt import INFERENCE_FIELDS, FEWTConfig
 from .cpu_share import CpuShare
 from .dataset import ChunkSampler, EpisodeDataset, compute_norm_stats, list_episodes, split_episodes
 from .lerobot_io import resolve_data
-from .modeling_fewt import FEWTPolicy
+from .modeling_fewt import FEWTPolicy, check_frozen_scales
 from .presets import SCALES, make_config
 
 logger = logging.getLogger(__name__)
@@ -60,7 +60,14 @@ class TrainConfig:
         data: Directory of ``episode_*.hdf5`` files, or a LeRobotDataset root (its episodes are written
             once as HDF5 to ``out/lerobot_episodes``; :mod:`fewt_policy.lerobot_io`).
         preset: Policy preset (see ``fewt_policy.PRESETS``).
-        scale: ``"full"`` or ``"cpu"``: the recipe (policy overrides, steps, precision).
+        scale: The recipe (policy overrides, steps, precision): ``"full"`` (ACT's published recipe, for a
+            GPU), ``"cpu"`` (from scratch on a CPU), or ``"auto"``: ``full`` where CUDA is available,
+            else ``cpu``, so that a plain ``fewt train`` runs the recipe the machine can train; the run
+            logs and records the choice.
+        resize: Resize the episodes' images to the policy's ``image_size`` when they differ. Without
+            it such data is refused, since a silent resize trains on other pixels than recorded.
+        backbone_weights: A local ImageNet weight file for the backbone, in timm's key layout (sets
+            ``pretrained_backbone``; see ``FEWTConfig.backbone_weights``): the ``full`` recipe offline.
         steps: Total gradient steps (``None``: the scale's).
         schedule_steps: Length the learning-rate schedule is laid out over (``None``: ``steps``).
             Training stops after ``steps`` of it, so ``steps=6000, schedule_steps=12000`` gives
@@ -101,7 +108,7 @@ class TrainConfig:
 
     data: str
     preset: str = "fewt"
-    scale: str = "full"
+    scale: str = "auto"
     steps: int | None = None
     schedule_steps: int | None = None
     out: str = "runs/train"
@@ -122,12 +129,21 @@ class TrainConfig:
     resume: bool = False
     overwrite: bool = False
     overrides: dict[str, Any] = field(default_factory=dict)
+    resize: bool = False
+    backbone_weights: str | None = None
     progress: bool = True
     tensorboard: bool = True
 
     def __post_init__(self) -> None:
+        if self.scale == "auto":
+            self.scale = "full" if torch.cuda.is_available() else "cpu"
+            logger.info("scale 'auto': the %r recipe (%s)", self.scale,
+                        "CUDA is available" if self.scale == "full" else "no CUDA device")
         if self.scale not in SCALES:
-            raise ValueError(f"TrainConfig.scale must be one of {sorted(SCALES)}; got {self.scale!r}")
+            raise ValueError(f"TrainConfig.scale must be 'auto' or one of {sorted(SCALES)}; got {self.scale!r}")
+        if self.backbone_weights is not None:
+            self.overrides = {**self.overrides, "pretrained_backbone": True,
+                              "backbone_weights": str(Path(self.backbone_weights).resolve())}
         if self.steps is None:
             self.steps = SCALES[self.scale].steps
         if self.channels_last is None:
@@ -199,11 +215,13 @@ def load_policy(path: str | os.PathLike, map_location: str | torch.device = "cpu
         config = FEWTConfig.from_dict(ckpt["config"])
     except (TypeError, ValueError) as err:
         raise CheckpointError(f"{str(path)!r}: incompatible config: {err}") from err
-    policy = FEWTPolicy(config)
+    policy = FEWTPolicy(config, load_pretrained=False)  # the checkpoint holds every weight
     try:
         policy.load_state_dict(ckpt["model"])
     except RuntimeError as err:
         raise CheckpointError(f"{str(path)!r}: weights do not match the config: {err}") from err
+    if config.resolved_backbone_norm == "frozen_batchnorm":
+        check_frozen_scales(policy.model.backbone)
     return policy.to(map_location).eval()
 
 
@@ -479,10 +497,30 @@ class _Trainer:
         self.train_files, self.val_files = split_episodes(list_episodes(data), self.cfg.val_fraction, self.cfg.seed)
         self.train_set = EpisodeDataset(self.train_files, self.pcfg)
         self.val_set = EpisodeDataset(self.val_files, self.pcfg) if self.val_files else None
+        self._check_image_size([*self.train_set.infos, *(self.val_set.infos if self.val_set else [])])
+        if not self.val_files and self.cfg.val_fraction > 0 and self.rank == 0:
+            logger.warning("no validation episode: val_fraction %.2f of %d episode(s) holds none out, so there is no "
+                           "validation loss and best.safetensors is the final weights (config.json records "
+                           "val_episodes: 0)", self.cfg.val_fraction, len(self.train_files))
         if self.rank == 0:  # only once the data is known to be usable
             self.out.mkdir(parents=True, exist_ok=True)
             for stale in self.out.glob(".*.tmp*"):  # a checkpoint or log half-written by a killed run
                 stale.unlink()
+
+    def _check_image_size(self, infos) -> None:
+        """Refuse episodes recorded at another size than the policy's, unless asked to resize."""
+        want = tuple(self.pcfg.image_size)
+        other = sorted({tuple(info.image_shape[:2]) for info in infos} - {want})
+        if not other:
+            return
+        sizes = ", ".join(f"{h}x{w}" for h, w in other)
+        if not self.cfg.resize:
+            raise ValueError(f"the episodes' images are {sizes}, the {self.cfg.scale!r} recipe's policy sees "
+                             f"{want[0]}x{want[1]}: pass --resize to resize them (TrainConfig.resize), "
+                             f"--set image_size=[{other[0][0]},{other[0][1]}] to train at the data's size, or "
+                             "record the data at the recipe's size")
+        if self.rank == 0:
+            logger.info("resizing the episodes' %s images to %dx%d (--resize)", sizes, *want)
 
     def _checkpoint_to_resume(self) -> dict[str, Any] | None:
         self.resume_path = self.last_path if self.last_path.exists() else self.out / "last.pt"  # format 1: last.pt
@@ -504,7 +542,9 @@ class _Trainer:
         torch.manual_seed(cfg.seed)
         np.random.seed(cfg.seed)
         random.seed(cfg.seed)
-        self.policy = FEWTPolicy(self.pcfg, stats=compute_norm_stats(self.train_files, self.pcfg.use_imu))
+        # A resumed run's weights come from its checkpoint: pretrained ones are loaded for a new run only.
+        self.policy = FEWTPolicy(self.pcfg, stats=compute_norm_stats(self.train_files, self.pcfg.use_imu),
+                                 load_pretrained=ckpt is None)
         self.policy.to(self.device)
         self.optimizer = self.policy.make_optimizer()
         self.step, self.best_val, self.seconds_before, self.segments_before = 0, math.inf, 0.0, []
@@ -518,7 +558,9 @@ class _Trainer:
             logger.info("resumed %s at step %d", self.resume_path, self.step)
         self.start_step = self.step
         if self.rank == 0:
-            text = json.dumps({"train": dataclasses.asdict(cfg), "policy": self.pcfg.to_dict()}, indent=2, default=str)
+            data = {"train_episodes": len(self.train_files), "val_episodes": len(self.val_files)}  # what was used
+            text = json.dumps({"train": dataclasses.asdict(cfg), "policy": self.pcfg.to_dict(), "data": data},
+                              indent=2, default=str)
             (self.out / "config.json").write_text(text)
 
     def _wrap(self) -> torch.nn.Module:
@@ -615,6 +657,11 @@ class _Trainer:
             save_checkpoint(self.last_path, self.policy, **self.resume_state())
         if self.rank == 0 and cfg.keep_every and step % cfg.keep_every == 0:
             save_checkpoint(self.out / f"step_{step:06d}.safetensors", self.policy, **self.resume_state())
+        if step == self.start_step + GPU_RECIPE_PROBE_STEPS and self.device.type == "cpu" and cfg.scale == "full":
+            per_step = (time.perf_counter() - self.t0) / GPU_RECIPE_PROBE_STEPS
+            logger.warning("the 'full' recipe (ACT's, 480x640, width 512) on a CPU: %.1f s per step over the first %d, "
+                           "so %d steps take about %.1f hours here; --scale cpu is the recipe made for a CPU",
+                           per_step, GPU_RECIPE_PROBE_STEPS, cfg.steps, per_step * (cfg.steps - step) / 3600)
 
     def _loop(self, loader: DataLoader, bar, stop: _StopOnSignal) -> None:
         """The steps; after each one, stop if any rank got SIGTERM or SIGINT (all ranks at the same step)."""
@@ -692,6 +739,9 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     """Run (or resume) a training run; returns a summary (final step, best val loss, paths)."""
     return _Trainer(cfg).run()
 
+
+# Steps timed before warning that the GPU recipe is running on a CPU.
+GPU_RECIPE_PROBE_STEPS = 5
 
 # A progress bar redraws at most this often when stderr is a file or a pipe (nohup, CI, a scheduler).
 LOG_PROGRESS_SECONDS = 30.0

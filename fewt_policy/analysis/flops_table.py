@@ -37,7 +37,7 @@ def policy_costs(presets: Sequence[str], image_size: tuple[int, int] | None = No
     if image_size is not None:
         overrides["image_size"] = tuple(image_size)
     for name in presets:
-        policy = make_policy(name, scale, **overrides).eval()
+        policy = make_policy(name, scale, load_pretrained=False, **overrides).eval()  # counts need no weights
         cfg = policy.config
         inputs = (torch.zeros(1, cfg.state_dim), torch.rand(1, len(cfg.cameras), 3, *cfg.image_size))
         if cfg.use_imu:

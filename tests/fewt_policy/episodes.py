@@ -6,10 +6,12 @@ import numpy as np
 
 from fewt_policy import make_config
 
+# ACT's architecture at toy widths, from random weights (no ImageNet download: the weight-loading path
+# has its own tests, with a file they write).
 TINY = dict(
     image_size=(64, 64), hidden_dim=32, n_heads=2, dim_feedforward=64, n_encoder_layers=2,
     n_vae_encoder_layers=1, chunk_size=8, n_action_steps=8, latent_dim=4, backbone_attn_factor=8,
-    dropout=0.0,
+    dropout=0.0, backbone="resnet18", pretrained_backbone=False, temporal_ensemble_coeff=None,
 )
 
 
@@ -44,3 +46,24 @@ def write_episodes(root: Path, n: int = 3, length: int = 24, cameras=("top",), s
 
 def tiny_config(preset="act", **kw):
     return make_config(preset, **{**TINY, **kw})
+
+
+def write_resnet18_weights(path: Path) -> dict:
+    """A random ResNet18 in timm's key layout, shaped like ImageNet weights: non-zero norm scales and
+    real-looking statistics (timm's own init zeroes each block's last scale, which frozen would be blind).
+    Stands in for resnet18.tv_in1k, which this machine cannot download. Returns the saved tensors."""
+    import safetensors.torch
+    import timm
+    import torch
+
+    torch.manual_seed(3)
+    model = timm.create_model("resnet18", num_classes=1000, zero_init_last=False)
+    for m in model.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.normal_(0, 0.1)
+            m.running_var.uniform_(0.5, 2.0)
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.normal_(0, 0.1)
+    state = {k: v.contiguous() for k, v in model.state_dict().items()}
+    safetensors.torch.save_file(state, str(path))
+    return state

@@ -34,8 +34,9 @@ def _losses(run_dir):
 
 
 def _train_cfg(data, out, **kw):
-    base = dict(data=str(data), preset="act", steps=6, out=str(out), val_every=3, val_batches=1, save_every=3,
-                log_every=1, progress=False, tensorboard=False, batch_size=2,
+    base = dict(data=str(data), preset="act", scale="full", steps=6, out=str(out), val_every=3, val_batches=1,
+                save_every=3,
+                log_every=1, progress=False, tensorboard=False, batch_size=2, share_cpu=False,
                 overrides=dict(TINY, dropout=0.1))
     base.update(kw)
     return TrainConfig(**base)
@@ -170,8 +171,8 @@ def test_truncated_file_and_incompatible_config(tiny_data):
 @pytest.mark.slow
 def test_tiny_policy_overfits_one_episode(tmp_path):
     data = write_episodes(tmp_path / "one", n=1, length=16, size=(48, 48))
-    cfg = TrainConfig(data=str(data), preset="act", steps=200, out=str(tmp_path / "run"), val_fraction=0.0,
-                      log_every=10, save_every=1000, progress=False, tensorboard=False, batch_size=8,
+    cfg = TrainConfig(data=str(data), preset="act", scale="full", steps=200, out=str(tmp_path / "run"),
+                      val_fraction=0.0, log_every=10, save_every=1000, progress=False, tensorboard=False, batch_size=8,
                       overrides=dict(TINY, image_size=(48, 48), lr=1e-3, lr_backbone=1e-3, kl_weight=1.0))
     train(cfg)
     losses = _losses(tmp_path / "run")
@@ -257,7 +258,7 @@ def test_a_run_stopped_early_in_a_longer_schedule_is_that_runs_checkpoint(tiny_d
         with open(run / "metrics.csv") as f:
             return [float(r["train/lr"]) for r in csv.DictReader(f) if r.get("train/lr")]
 
-    lr = TrainConfig(data=str(tiny_data)).policy_config().replace(**cosine).lr
+    lr = TrainConfig(data=str(tiny_data), scale="full").policy_config().replace(**cosine).lr
     assert lrs(tmp_path / "short") == lrs(tmp_path / "full")[:3]
     # the third step (0-based 2) is 1 step past the 1-step warm-up: 1/5 of a 6-step cosine, 1/2 of a 3-step one
     assert lrs(tmp_path / "short")[-1] == pytest.approx(lr * 0.5 * (1 + math.cos(math.pi / 5)))
@@ -380,11 +381,12 @@ def test_ddp_on_cpu_with_gloo(tiny_data, tmp_path):
     out = tmp_path / "ddp"
     env = dict(os.environ, OMP_NUM_THREADS="1")
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
-           "-m", "fewt_policy.cli", "train", "--preset", "act", "--data", str(tiny_data), "--steps", "3",
+           "-m", "fewt_policy.cli", "train", "--preset", "act", "--scale", "full", "--data", str(tiny_data),
+           "--steps", "3",
            "--out", str(out), "--batch-size", "2", "--device", "cpu", "--save-every", "3",
            "--val-every", "3", "--log-every", "1"]
     for k, v in TINY.items():
-        cmd += ["--set", f"{k}={list(v) if isinstance(v, tuple) else v}".replace("'", '"')]
+        cmd += ["--set", f"{k}={json.dumps(list(v) if isinstance(v, tuple) else v)}"]
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     assert [s for s, _ in _losses(out)] == [1, 2, 3]

@@ -59,10 +59,11 @@ def _hidden(d: Path) -> list[str]:
 
 
 def _train_args(data, out, steps):
-    args = ["train", "--preset", "act", "--data", str(data), "--out", str(out), "--steps", str(steps),
+    args = ["train", "--preset", "act", "--scale", "full", "--data", str(data), "--out", str(out),
+            "--steps", str(steps),
             "--save-every", "2", "--val-every", "4", "--log-every", "1", "--no-bf16", "--resume"]
     for k, v in TINY.items():
-        args += ["--set", f"{k}={list(v) if isinstance(v, tuple) else v}".replace("'", '"')]
+        args += ["--set", f"{k}={json.dumps(list(v) if isinstance(v, tuple) else v)}"]
     return args
 
 

@@ -57,8 +57,10 @@ def _train_a_little(preset: str, scale: str, **overrides) -> tuple[FEWTPolicy, d
 @pytest.mark.slow
 @pytest.mark.parametrize("scale", ["cpu", "full"])
 @pytest.mark.parametrize("preset", sorted(PRESETS))
-def test_every_parameter_learns_and_actions_see_every_pixel(preset, scale):
-    policy, before, batch = _train_a_little(preset, scale)
+def test_every_parameter_learns_and_actions_see_every_pixel(preset, scale, resnet18_weights):
+    # The full recipe starts from ImageNet weights (frozen BatchNorm): here a local file in their layout.
+    weights = {"backbone_weights": resnet18_weights} if make_config(preset, scale).pretrained_backbone else {}
+    policy, before, batch = _train_a_little(preset, scale, **weights)
     unused = UNUSED_BY_DESIGN.get(preset, ())
     frozen = [n for n, p in policy.named_parameters() if n.startswith("model.backbone.") and not p.requires_grad]
     assert not frozen, f"backbone parameters excluded from training: {frozen}"

@@ -49,20 +49,21 @@ def n_backbone_norm(policy):
 
 
 def test_parameter_parity_with_lerobot_and_act():
-    # ACT and LeRobot freeze the backbone's BatchNorm; trained from scratch, its norms learn a scale and a
-    # shift per channel: 2 x (64 + 4 x 64 + 5 x 128 + 5 x 256 + 5 x 512) = 9,600 for ResNet18.
-    act = make_policy("act")
-    assert n_backbone_norm(act) == 9_600
-    # LeRobot's ACTPolicy (1 decoder layer, 1 camera, 14-D state/action) has 51,613,582 parameters.
-    assert n_trainable(act) - 9_600 == pytest.approx(51_613_582, rel=0.005)
+    # The full recipe is ACT's: frozen BatchNorm (buffers, not parameters), so the trainable count is
+    # LeRobot's ACTPolicy's exactly (1 decoder layer, 1 camera, 14-D state/action): 51,613,582.
+    act = make_policy("act", load_pretrained=False)
+    assert n_backbone_norm(act) == 0 and n_trainable(act) == 51_613_582
     # ACT as published builds 7 decoder layers: 83.9 M.
-    assert n_trainable(make_policy("act_original")) - 9_600 == pytest.approx(83.9e6, rel=0.005)
+    assert n_trainable(make_policy("act_original", load_pretrained=False)) == pytest.approx(83.9e6, rel=0.005)
+    # Trained from scratch (the cpu recipe), the norms learn a scale and a shift per channel:
+    # 2 x (64 + 4 x 64 + 5 x 128 + 5 x 256 + 5 x 512) = 9,600 for ResNet18.
+    assert n_backbone_norm(make_policy("act", "cpu")) == 9_600
 
 
 def test_block_deltas_match_table1():
-    base = n_trainable(make_policy("act"))
-    assert n_trainable(make_policy("ema_act")) - base == 2624
-    assert n_trainable(make_policy("fe_ema_act")) - base == 5489
+    base = n_trainable(make_policy("act", load_pretrained=False))
+    assert n_trainable(make_policy("ema_act", load_pretrained=False)) - base == 2624
+    assert n_trainable(make_policy("fe_ema_act", load_pretrained=False)) - base == 5489
 
 
 def test_act_original_reads_first_decoder_layer():
