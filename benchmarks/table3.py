@@ -139,10 +139,15 @@ class Cell:
         return f"{self.task}_{self.image_size[0]}x{self.image_size[1]}_{self.preset}_seed{self.seed}"
 
 
+# The recipe every cell trains (``--scale``; set once in ``main``): ``cpu`` from scratch on a CPU, or
+# ``full``, ACT's published recipe at 480x640 from ImageNet weights, for a GPU.
+SCALE = "cpu"
+
+
 def recipe_size() -> tuple[int, int]:
     from fewt_policy import make_config
 
-    return tuple(make_config("act", "cpu").image_size)
+    return tuple(make_config("act", SCALE).image_size)
 
 
 def grid(tasks=TASKS, presets=ROWS, tiers=TIERS, seeds=(0, 1)) -> list[Cell]:
@@ -151,7 +156,8 @@ def grid(tasks=TASKS, presets=ROWS, tiers=TIERS, seeds=(0, 1)) -> list[Cell]:
     size = {t: tuple(TASK_IMAGE_SIZE[t] or base) for t in TASKS}
     cells = [Cell(t, size[t], p, s, "primary") for s in (0, 1) for t in TASKS for p in PRIMARY]
     cells += [Cell(t, size[t], p, 0, "secondary") for t in TASKS for p in SECONDARY]
-    cells += [Cell("transfer_cube", RESOLUTION_CHECK, p, 0, "resolution") for p in PRIMARY]
+    if SCALE == "cpu":  # the check of the cpu recipe's small images; the full recipe is at the paper's size
+        cells += [Cell("transfer_cube", RESOLUTION_CHECK, p, 0, "resolution") for p in PRIMARY]
     return [c for c in cells if c.task in tasks and c.preset in presets and c.tier in tiers and c.seed in seeds]
 
 
@@ -159,7 +165,7 @@ def study_id(steps: int | None, demos: int, episodes: int) -> str:
     """The recipe's digest, with any overridden count appended (a smoke run is its own study)."""
     from fewt_policy import SCALES
 
-    digest = SCALES["cpu"].digest()
+    digest = SCALES[SCALE].digest()
     extra = {k: v for k, v in (("steps", steps), ("demos", demos if demos != 50 else None),
                                ("episodes", episodes if episodes != 50 else None)) if v is not None}
     if not extra:
@@ -191,7 +197,8 @@ def _alpha(run_dir: Path, every: int = 100) -> dict[str, list[list[float]]]:
 def _is_recipe_run(cell: Cell, args) -> bool:
     """Whether ``benchmarks/cpu_recipe.py`` trains this cell (TransferCube, the recipe's resolution,
     steps and 50 demonstrations), and reusing its runs is allowed."""
-    return (args.reuse_runs is not None and args.steps is None and args.demos == 50 and cell.task == "transfer_cube"
+    return (SCALE == "cpu" and args.reuse_runs is not None and args.steps is None and args.demos == 50
+            and cell.task == "transfer_cube"
             and cell.image_size == recipe_size())
 
 
@@ -211,7 +218,7 @@ def reuse_recipe_run(cell: Cell, args, run_dir: Path) -> Path | None:
         return None
     source = Path(args.reuse_runs) / f"{cell.preset}_seed{cell.seed}"
     last = source / "last.safetensors"
-    if not last.exists() or load_checkpoint(last)["step"] != SCALES["cpu"].steps:
+    if not last.exists() or load_checkpoint(last)["step"] != SCALES[SCALE].steps:
         return None
     run_dir.mkdir(parents=True, exist_ok=True)
     for f in source.iterdir():
@@ -235,13 +242,14 @@ def import_recipe_result(cell: Cell, args, study: str) -> dict | None:
 
     if not _is_recipe_run(cell, args):
         return None
-    steps = SCALES["cpu"].steps
+    steps = SCALES[SCALE].steps
     source = Path(args.recipe_results) / study / f"{cell.preset}_seed{cell.seed}_step{steps:06d}.json"
     if not source.exists():
         return None
     r = json.loads(source.read_text())
     expected = {"task": cell.task, "step": steps, "episodes": args.episodes,
-                "eval_seeds": [EVAL_SEED, EVAL_SEED + args.episodes - 1], "inference": recipe_inference(cell.preset)}
+                "eval_seeds": [EVAL_SEED, EVAL_SEED + args.episodes - 1],
+                "inference": recipe_inference(cell.preset, SCALE)}
     if any(r.get(k) != v for k, v in expected.items()):
         logger.warning("%s: %s does not match this cell (%s), not imported", cell.name, source,
                        {k: r.get(k) for k in expected})
@@ -292,13 +300,13 @@ def run_cell(cell: Cell, args, study: str, out: Path) -> dict:
     t0 = time.perf_counter()
     # A SIGTERM saves the step reached; a SIGKILL (a machine taken away) loses the steps since the last
     # checkpoint: at the 1.1-2.6 steps/s seen on this CPU, 250 steps are 1.6-4 minutes. A 150 MB write takes under 1 s.
-    summary = train(TrainConfig(data=str(data), preset=cell.preset, scale="cpu", steps=args.steps, out=str(run_dir),
+    summary = train(TrainConfig(data=str(data), preset=cell.preset, scale=SCALE, steps=args.steps, out=str(run_dir),
                                 seed=cell.seed, val_every=1000, save_every=250, resume=True, overrides=overrides,
-                                progress=args.progress))
+                                backbone_weights=args.backbone_weights, device=args.device, progress=args.progress))
     logger.info("%s: trained in %.0f s this call", cell.name, time.perf_counter() - t0)
     ckpt_path = run_dir / "last.safetensors"
     ckpt = load_checkpoint(ckpt_path)
-    inference = recipe_inference(cell.preset, **overrides)
+    inference = recipe_inference(cell.preset, SCALE, **overrides)
     train_threads = torch.get_num_threads()  # the count training ran with (evaluate gives it back)
     r = evaluate(EvalConfig(ckpt=str(ckpt_path), task=cell.task, episodes=args.episodes, seed=EVAL_SEED,
                             workers=args.workers, **inference,
@@ -874,6 +882,12 @@ def run_shards(todo: list[Cell], args, argv: list[str], log_dir: Path) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scale", default="cpu", choices=["cpu", "full"],
+                    help="the recipe: cpu (from scratch, 120x160, a CPU) or full (ACT's published recipe at 480x640 "
+                         "from ImageNet weights, a GPU); each is its own study")
+    ap.add_argument("--backbone-weights", default=None, metavar="FILE",
+                    help="full: a local ImageNet ResNet18 weight file in timm's layout (without internet)")
+    ap.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     ap.add_argument("--presets", nargs="+", default=list(ROWS), choices=ROWS)
     ap.add_argument("--tiers", nargs="+", default=list(TIERS), choices=TIERS)
@@ -908,6 +922,8 @@ def main(argv: list[str] | None = None) -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     sys.path.insert(0, ROOT)
 
+    global SCALE
+    SCALE = args.scale
     study = study_id(args.steps, args.demos, args.episodes)
     if args.reuse_runs is None:
         from fewt_policy import SCALES
@@ -922,7 +938,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.plan:
         from fewt_policy import SCALES
 
-        print(plan(cells, todo, load_results(results), Path(args.runs) / study, args.steps or SCALES["cpu"].steps,
+        print(plan(cells, todo, load_results(results), Path(args.runs) / study, args.steps or SCALES[SCALE].steps,
                    jobs=args.jobs))
         return
     if not args.report_only and args.shard is None:

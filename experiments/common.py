@@ -30,12 +30,12 @@ def write_json(path, obj: dict) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
 
 
-def recipe_inference(preset: str, **overrides) -> dict:
-    """The ``cpu`` recipe's inference mode as ``EvalConfig`` arguments (temporal ensembling, or the
-    chunk queue of ``action_steps``), so a checkpoint is evaluated the recipe's way whatever it says."""
+def recipe_inference(preset: str, scale: str = "cpu", **overrides) -> dict:
+    """A recipe's inference mode as ``EvalConfig`` arguments (temporal ensembling, or the chunk queue of
+    ``action_steps``), so a checkpoint is evaluated the recipe's way whatever it says."""
     from fewt_policy import make_config
 
-    recipe = make_config(preset, "cpu", **overrides)
+    recipe = make_config(preset, scale, **overrides)
     k = recipe.temporal_ensemble_coeff
     return {"temporal_ensemble_coeff": k, "n_action_steps": recipe.action_steps if k is None else None}
 

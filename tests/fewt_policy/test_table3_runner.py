@@ -534,3 +534,16 @@ def test_the_reports_layer4_size_is_resnet18s(size):
     with torch.no_grad():
         h, w = net(torch.zeros(1, 3, *size)).shape[2:]
     assert _table3().layer4(size) == f"{h}x{w}"
+
+
+def test_full_scale_grid_is_the_papers_at_480x640():
+    from fewt_policy import SCALES
+
+    t3 = _table3()
+    try:
+        t3.SCALE = "full"
+        cells = t3.grid()
+        assert {c.image_size for c in cells} == {(480, 640)} and {c.tier for c in cells} == {"primary", "secondary"}
+        assert t3.study_id(None, 50, 50) == SCALES["full"].digest() != SCALES["cpu"].digest()
+    finally:
+        t3.SCALE = "cpu"
