@@ -333,7 +333,8 @@ def _add_train(sub) -> None:
              resize=dict(action="store_true", help="resize episodes recorded at another size to the policy's "
                          "image_size (without it such data is refused)"),
              backbone_weights=dict(metavar="FILE", help="a local ImageNet weight file for the backbone, in timm's "
-                                   "key layout (the full recipe without internet)"))
+                                   "key layout: the full recipe without internet (default: none, the weights "
+                                   "come from the Hugging Face hub or its cache)"))
     p.add_argument("--set", type=parse_override, action="append", metavar="KEY=VALUE",
                    help="override a policy config field (JSON value), repeatable "
                    "(default: the preset's and scale's values)")

@@ -121,6 +121,6 @@ def test_other_commands_fail_in_one_line(tmp_path, bad_checkpoints):
     run.mkdir()
     (run / "last.pt").write_bytes((root / "evil.pt").read_bytes())
     data = write_episodes(tmp_path / "d", n=2)
-    res = fewt("train", "--data", str(data), "--out", str(run), "--steps", "1", "--resume")
+    res = fewt("train", "--data", str(data), "--out", str(run), "--steps", "1", "--resume", "--resize")
     assert_one_line_error(res, "train", 1, "arbitrary Python objects")
     assert not marker.exists()
