@@ -8,7 +8,7 @@ export MUJOCO_GL ?= egl
 # pytest-xdist workers for `make test`: one per core of the 2-core CI machine (tests/conftest.py gives each one thread)
 TEST_WORKERS ?= 2
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test test-fast lint bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,12 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mkdocs build --strict  # not --quiet: it drops the warnings that --strict would fail on
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist load --maxschedchunk 1 --durations=25  # the slowest tests, so a CI log says where its time goes
+
+# The quick tier while working: lint and every test not marked slow (no training runs, rollouts,
+# exports or notebooks). `make test` stays the full suite that CI runs.
+test-fast: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist load -m "not slow"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -68,8 +68,7 @@ class FEWTConfig:
               (docs/results.md).
         backbone_output_stride: 32 (ACT), or 16 to dilate ``layer4`` instead of striding it (DETR's
             "DC5"): the same weights, a feature map twice as fine in each axis (8x10 tokens at
-            120x160 instead of 4x5); one training step took 2.3x as long in a single measurement
-            on a loaded 2-core CPU.
+            120x160 instead of 4x5), at about twice the cost of a training step.
         backbone_attn: ``"none"``, ``"ema"`` or ``"fe_ema"``: the freqattn block in the backbone.
         backbone_attn_placement: ``"layer4"``: one block after ``layer4`` (matches Table I's
             parameter deltas); ``"blocks"``: one in every residual block, through timm's

@@ -44,9 +44,8 @@ logger = logging.getLogger(__name__)
 __all__ = ["QuickstartConfig", "QuickstartPlan", "plan", "quickstart"]
 
 SCALE = "cpu"
-# Measured by `make demo` on the project's 2-core CPU, 2026-12-15 (runs/quickstart/stages/*.json),
-# three runs: 50 episodes in 203-303 s, 0.24-0.32 s per step, 20 chunk-queue rollouts in 77-104 s,
-# the report in 6-7 s. The plan starts from these; training is then sized on the machine itself.
+# Starting estimates per unit of work (docs/results.md, "The CPU quickstart", has the measured runs);
+# the plan starts from these, and training is then sized on the machine itself.
 RECORD_S_PER_EPISODE = 4.1  # TransferCube at 120x160, 2 workers
 TRAIN_S_PER_STEP = 0.24  # the cpu recipe at batch 8, bf16, channels_last
 EVAL_S_PER_ROLLOUT = 4.7  # chunk queue, 2 workers

@@ -1,9 +1,8 @@
 """Worker processes that never outlive the process that started them.
 
 A ``ProcessPoolExecutor``'s workers outlive a parent that dies without cleaning up (SIGKILL, or a
-SIGTERM with no handler): they wait on their task queue for good, holding their memory (about
-0.9 GB each for a recording worker with MuJoCo loaded). On 2026-12-18 a SIGTERM to the Table III
-runner while it recorded demonstrations left two such workers behind for over an hour.
+SIGTERM with no handler): they wait on their task queue for good, holding their memory (a
+recording worker holds MuJoCo and its renderer).
 
 :func:`worker_pool` starts its workers (``spawn``) with :func:`die_with_parent`: on Linux the kernel
 sends each worker SIGTERM when the parent dies, however it dies (``PR_SET_PDEATHSIG``). Elsewhere
