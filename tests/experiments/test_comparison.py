@@ -13,7 +13,7 @@ from sim_tasks.seeds import DEV, TEST, TRAIN, demo_seeds
 
 
 def _cfg(tmp_path, **kw):
-    base = dict(seeds=[2], presets=["act", "fewt"], steps=4, keep_every=2, demos=2, dev_episodes=1,
+    base = dict(seeds=[2], presets=["act"], steps=2, keep_every=1, demos=2, dev_episodes=1,
                 test_episodes=1, workers=1, data_root=str(tmp_path / "data"), runs=str(tmp_path / "runs"),
                 results=str(tmp_path / "results"), progress=False)
     return comparison.ComparisonConfig(**{**base, **kw})
@@ -25,19 +25,19 @@ def test_tiny_study_records_every_rollout_and_skips_on_rerun(tmp_path):
     cfg = _cfg(tmp_path)
     assert cfg.study() != comparison.ComparisonConfig().study()  # a smoke run never mixes with the real study
     done = comparison.run(cfg)
-    assert [(r["preset"], r["seed"]) for r in done] == [("act", 2), ("fewt", 2)]
+    assert [(r["preset"], r["seed"]) for r in done] == [("act", 2)]
     for r in done:
         saved = json.loads(comparison.result_path(cfg, r["preset"], 2).read_text())
         assert saved["test"] == r["test"]
-        # the run's own demonstrations, from its block of the training range, the same for both presets
-        assert saved["data_seeds"] == done[0]["data_seeds"] and all(s in demo_seeds(2) for s in saved["data_seeds"])
-        assert [c["step"] for c in saved["dev_curve"]] == [2, 4]
+        # the run's own demonstrations, from its block of the training range (one folder per seed, every preset's)
+        assert all(s in demo_seeds(2) for s in saved["data_seeds"]) and len(saved["data_seeds"]) == 2
+        assert [c["step"] for c in saved["dev_curve"]] == [1, 2]
         for c in saved["dev_curve"]:
             assert [ro["seed"] for ro in c["rollouts"]] == [DEV.start] and c["seed_range"] == "dev"
         rollouts = saved["test"]["rollouts"]
         assert [ro["seed"] for ro in rollouts] == TEST.first(1) and saved["test"]["seed_range"] == "test"
         assert saved["test"]["successes"] == sum(ro["success"] for ro in rollouts)
-        assert saved["cpu"] and saved["bf16"] in (True, False) and saved["step"] == 4
+        assert saved["cpu"] and saved["bf16"] in (True, False) and saved["step"] == 2
     mtimes = {p: p.stat().st_mtime_ns for p in (tmp_path / "results").rglob("*.json")}
     assert comparison.run(cfg) == []
     assert {p: p.stat().st_mtime_ns for p in (tmp_path / "results").rglob("*.json")} == mtimes

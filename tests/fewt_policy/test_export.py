@@ -38,7 +38,9 @@ def _policy(preset: str, scale: str, **overrides):
     ("fewt_imu", "cpu", {}),
     ("fewt", "full", {"image_size": (480, 640)}),
 ])
-def test_onnxruntime_matches_torch(tmp_path, preset, scale, overrides):
+def test_onnxruntime_matches_torch(tmp_path, preset, scale, overrides, resnet18_weights):
+    if scale == "full":  # ACT's recipe starts from ImageNet weights: a local file in their layout
+        overrides = {**overrides, "backbone_weights": resnet18_weights}
     policy = _policy(preset, scale, **overrides)
     ckpt = save_checkpoint(tmp_path / "p.safetensors", policy, step=0)
     result = export(ExportConfig(ckpt=str(ckpt), out=str(tmp_path / "p.onnx")))
