@@ -88,7 +88,7 @@ SCALES: dict[str, Scale] = {
         policy=dict(backbone="resnet18.tv_in1k", pretrained_backbone=True, temporal_ensemble_coeff=0.01),
         steps=10_000,
         description="ACT's published recipe: ImageNet ResNet18 (frozen BN), 480x640, width 512, lr 1e-5, "
-                    "batch 8, 10k steps; a GPU's job (about 5 s per step on a 2-core CPU)",
+                    "batch 8, 10k steps; a GPU's job (6-9 s per step on a 2-core CPU)",
     ),
     "cpu": Scale(
         policy=dict(
