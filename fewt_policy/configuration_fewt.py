@@ -246,6 +246,10 @@ class FEWTConfig:
                 f"FEWTConfig.n_action_steps must be None or an int in [1, chunk_size={self.chunk_size}]; "
                 f"got {self.n_action_steps!r}"
             )
+        coeff = self.temporal_ensemble_coeff
+        if coeff is not None and (isinstance(coeff, bool) or not isinstance(coeff, (int, float)) or coeff < 0):
+            raise ValueError(f"FEWTConfig.temporal_ensemble_coeff must be None (the chunk queue) or a number >= 0; "
+                             f"got {coeff!r} (on the command line, JSON: null or 0.01)")
         if self.temporal_ensemble_coeff is not None and self.n_action_steps not in (None, 1):
             # Note: ensembling queries the policy every step, as ACT's --temporal_agg.
             raise ValueError(

@@ -233,3 +233,10 @@ def test_cls_only_last_vae_layer_matches_the_full_layer():
     ref_mu, ref_logvar = m.vae_latent_proj(x[:, 0]).chunk(2, -1)
     torch.testing.assert_close(mu, ref_mu)
     torch.testing.assert_close(logvar, ref_logvar)
+
+
+def test_temporal_ensemble_coeff_is_a_number_or_none():
+    for bad in ("None", -0.1, True):
+        with pytest.raises(ValueError, match=r"temporal_ensemble_coeff must be None \(the chunk queue\) or a number"):
+            make_config("act", "cpu", temporal_ensemble_coeff=bad)
+    assert make_config("act", "cpu", temporal_ensemble_coeff=0.01, n_action_steps=1).action_steps == 1
