@@ -94,6 +94,8 @@ def effects(rows: list[dict], baseline: str = BASELINE) -> tuple[str, list[dict]
                       f"{100 * boot.estimate:+.1f} ({100 * boot.low:+.1f} to {100 * boot.high:+.1f})", t_text,
                       ", ".join(f"{100 * d:+.0f}" for d in diffs), f"{p_mcnemar:.3g} ({a_only} vs {b_only})",
                       f"{p_fisher:.3g}", verdict])
+    if not table:
+        return f"(no other preset shares a finished training seed with {baseline} yet)", found
     header = ["effect (points)", "seeds", "paired bootstrap 95%", "t over seeds 95%", "per seed",
               "McNemar exact p (only-baseline vs only-other)", "Fisher exact p (pooled)", "verdict"]
     return _table(header, table), found
