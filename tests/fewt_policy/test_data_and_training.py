@@ -362,10 +362,17 @@ def test_legacy_pickle_checkpoints_still_load_safely(tiny_data, tmp_path):
 
 
 def test_fe_ema_alpha_is_logged(tiny_data, tmp_path):
-    train(_train_cfg(tiny_data, tmp_path / "f", preset="fewt", steps=2))
+    train(_train_cfg(tiny_data, tmp_path / "f", preset="fewt", steps=3))
     with open(tmp_path / "f" / "metrics.csv") as f:
-        header = next(csv.reader(f))
-    assert "alpha/model.backbone.layer4.feema" in header
+        rows = [r for r in csv.DictReader(f) if r.get("train/loss")]
+    alphas = [float(r["alpha/model.backbone.layer4.feema"]) for r in rows]
+    # one value per logged step, a sigmoid gate's (0, 1), and each step's own: alpha depends on the batch
+    assert [int(r["step"]) for r in rows] == [1, 2, 3] and all(0.0 < a < 1.0 for a in alphas)
+    assert len(set(alphas)) == 3, alphas
+    # the act preset has no FE-EMA, so it logs no alpha column
+    train(_train_cfg(tiny_data, tmp_path / "a", steps=1))
+    with open(tmp_path / "a" / "metrics.csv") as f:
+        assert not [k for k in next(csv.reader(f)) if k.startswith("alpha/")]
 
 
 def test_save_checkpoint_is_atomic(tmp_path):
@@ -444,8 +451,15 @@ def test_rollouts_use_the_callers_threads_and_give_them_back(tmp_path, monkeypat
 
 def test_bf16_autocast_training_runs(tiny_data, tmp_path):
     train(_train_cfg(tiny_data, tmp_path / "bf16", steps=2, bf16=True))
-    losses = _losses(tmp_path / "bf16")
-    assert len(losses) == 2 and all(np.isfinite(v) for _, v in losses)
+    train(_train_cfg(tiny_data, tmp_path / "fp32", steps=2, bf16=False))
+    bf16, fp32 = _losses(tmp_path / "bf16"), _losses(tmp_path / "fp32")
+    assert len(bf16) == 2 and all(np.isfinite(v) for _, v in bf16)
+    # the same samples and noise: the first loss agrees with fp32's to bf16's precision, and differs from it,
+    # which an autocast that did not run would not
+    assert bf16[0][1] == pytest.approx(fp32[0][1], rel=0.05) and bf16[0][1] != fp32[0][1]
+    assert json.loads((tmp_path / "bf16" / "config.json").read_text())["train"]["bf16"] is True
+    weights = load_checkpoint(tmp_path / "bf16" / "last.safetensors")["model"]
+    assert {v.dtype for v in weights.values() if v.is_floating_point()} == {torch.float32}  # fp32 master weights
 
 
 @pytest.mark.parametrize("amx, avx512_bf16", [(False, False), (True, False), (False, True)])
