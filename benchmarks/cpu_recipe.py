@@ -2,7 +2,7 @@
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/cpu_recipe.py [--presets fewt act] [--seed 0]
 
-Protocol (issue "Policies that see and succeed"):
+Protocol:
 
 - data: 50 scripted TransferCube demonstrations, seeds 0-49, at the recipe's resolution
   (recorded into ``--data`` when missing);
@@ -19,9 +19,7 @@ digest of the ``cpu`` scale's settings: a changed recipe is a new study and neve
 old one. A rerun skips what is there and resumes an interrupted training run from its last
 checkpoint. The summary table and the success curve figure are rebuilt from the JSON files alone.
 
-Cost, measured on the project's 2-core CPU: about 0.2 s per training step at batch 8 in bf16
-(12k steps: 40-45 minutes when the machine is otherwise idle), 4-5 minutes for 50 rollouts with
-temporal ensembling on 2 workers, 4 minutes to record the 50 demonstrations.
+The measured costs are in docs/results.md ("Cost and hardware").
 """
 
 from __future__ import annotations

@@ -5,70 +5,38 @@
     .venv/bin/python benchmarks/table3.py --plan                   # every cell, what is done, the cost left
     .venv/bin/python benchmarks/table3.py --report-only            # Table III and figures from the JSON files
 
-Protocol (issue "The paper's Table III at CPU scale"):
+Protocol:
 
 - tasks and data: TransferCube and Insertion, 50 scripted demonstrations each (seeds 0-49 when
-  all succeed), recorded at the ``cpu`` recipe's resolution (``TASK_IMAGE_SIZE``);
-- presets: the Table III rows, all with the ``cpu`` recipe and nothing tuned per preset;
+  all succeed), recorded at the recipe's resolution (``TASK_IMAGE_SIZE``);
+- presets: the Table III rows, all with one recipe (``--scale``: ``cpu`` by default, or ``full``,
+  ACT's published recipe at 480x640 from ImageNet weights) and nothing tuned per preset;
 - cells, in this order: primary (``act``, ``fe_ema_act``, ``fewt``; seed 0 on both tasks, then
-  seed 1), secondary (``ema_act``, ``ts_dwt_act``, ``ema_ts_dwt_act``; seed 0), and the resolution
-  check (the primary rows on TransferCube at 240x320, where ResNet18's layer4 is 8x10 and FE-EMA's
-  Haar branch sees 4x5 sub-bands instead of 2x3 at 120x160);
-- evaluation: the final weights, 50 rollouts on held-out seeds 10000-10049 (the same for every
-  cell), the recipe's inference (chunk queue of 100); per-stage counts with 95% Wilson intervals.
+  seed 1), secondary (``ema_act``, ``ts_dwt_act``, ``ema_ts_dwt_act``; seed 0), and, for the
+  ``cpu`` recipe, the resolution check (the primary rows on TransferCube at 240x320, where
+  ResNet18's layer4 is 8x10 and FE-EMA's Haar branch sees 4x5 sub-bands instead of 2x3);
+- evaluation: the final weights, 50 rollouts on development seeds 10000-10049 (``sim_tasks.seeds``;
+  the same for every cell), the recipe's inference; per-stage counts with 95% Wilson intervals.
 
 Each finished cell is written at once, atomically, as ``<results>/<study>/<task>_<H>x<W>_<preset>_
-seed<n>.json`` (config, commit, steps, wall-clock, per-stage counts, FE-EMA's alpha over training),
-where ``<study>`` is the recipe's digest (with the step, demonstration and rollout counts appended
-when they are overridden, so a smoke run never mixes with the study). A rerun skips finished cells
-and resumes an interrupted training run from its last checkpoint, so the study can be stopped and
-continued on another machine as long as the JSON files are committed. What the figures
-need from the trained weights (Grad-CAM and LayerCAM maps for Fig. 3, TS-DWT's attention for
-Fig. 7) is kept beside each result as ``<cell>.analysis.npz`` (``save_analysis``), so ACT's and
-FEWT's maps meet in one panel even when the cells trained on different machines; the table and
-every figure (under ``docs/figures/table3/``) are rebuilt from those files alone.
+seed<n>.json`` (config, commit, steps, wall-clock, per-stage counts, each rollout's last stage by
+seed, FE-EMA's alpha over training, and how each training process ran: ``bf16``,
+``cpu_capability``, ``torch_threads``, ``jobs``, ``train_segments``), where ``<study>`` is the
+recipe's digest (with the step, demonstration and rollout counts appended when they are
+overridden, so a smoke run never mixes with the study). A rerun skips finished cells and resumes
+an interrupted training run from its last checkpoint, so the study can be stopped and continued on
+another machine as long as the JSON files are committed (``--commit`` commits each as it lands).
+What the figures need from the trained weights (Grad-CAM and LayerCAM maps for Fig. 3, TS-DWT's
+attention for Fig. 7) is kept beside each result as ``<cell>.analysis.npz`` (``save_analysis``), so
+the maps of cells trained on different machines meet in one panel; the table and every figure
+(under ``docs/figures/table3/``) are rebuilt from those files alone.
 
-Cost, estimated from measurements on the project's 2-core CPU (docs/results.md, 2026-12-15):
-a 120x160 cell trains 12k steps in about 55 minutes (0.27 s per step with validation and
-checkpoints, nothing else running) and rolls out 50 episodes in about 4.5 minutes; recording 50
-demonstrations takes 3.5-5 minutes per task and resolution. At 240x320 a training step costs
-1.9x (0.48 against 0.26 s: ``fewt``'s recipe step on random inputs at batch 8, timed with
-``bench_train_step._variant("fewt", "groupnorm", True, True, False, 8, size)``), so such a cell trains in
-about 1.8 hours; its rollouts (four times the pixels to render) were not measured, assume up to
-2x. The grid: 12 primary cells (about 12 h), 6 secondary (6 h) and 3 resolution cells (6 h), about
-24 hours in all, so it spans several sessions. Two of the primary cells (TransferCube, ``act`` and
-``fewt``, seed 0) are ``benchmarks/cpu_recipe.py``'s runs, reused when they are on the machine
-(``--reuse-runs``). ``--jobs 2`` trains two cells at once with one thread each: on 2026-12-15 two
-such 12k-step runs (cpu_recipe's ``act`` and ``fewt``) ran side by side at 3.0-3.7 steps/s each
-and finished in 65 minutes together (one ``fewt`` run alone with both threads: 4.0-4.25 steps/s),
-so the grid takes about 16 hours that way (24 h x 4.0-4.25 / 6.1).
-
-Those are AMX numbers. On a CPU without native bf16 (2026-12-16/17: an AVX2-only AMD EPYC) the
-recipe trains in fp32; each result records ``bf16``, ``cpu_capability``, ``torch_threads`` and
-``jobs``, ``train_segments`` (what each training process trained: steps, seconds, threads, CPU;
-for a cell resumed on another machine or with another ``--jobs``) and ``episode_stages`` (the last
-stage of each rollout, by seed). The recipe's step on random inputs takes 0.33-0.35 s there with
-two threads (docs/benchmarks.md), but a study cell, with its data loading, validation and checkpoints, ran
-alone at 1.85-2.05 steps/s on average (TransferCube ``fewt`` and ``act``, seed 1: about 100 minutes for 12k
-steps, plus 4 minutes of rollouts). Two one-thread cells side by side (``--jobs 2``) ran at
-1.4-1.7 steps/s each (Insertion seed 0; TransferCube seed 1), 2.8-3.4 together: 1.4-1.7x the cells
-per hour of one cell alone, about 125 minutes per pair. The grid costs about 1.5x the AMX estimate
-there. At 240x320 a step costs about 3x one at 120x160 there (1226 against 398 ms, one profiled
-step of ``act`` at each size; its convolutions run near the two cores' AVX2 peak:
-``bench_train_step.py --profile``), and a study cell trains at 1.12-1.13 s per step (1.32 on average
-over act's first 6450 steps, the host slowing later; 1.70 over fe_ema_act's first 3604 on a slower
-host of the same kind, 2026-12-19; 1.83 over fewt's steps 31-2256 there, 2026-12-20), 3.7-6.1
-hours for 12k steps: longer than one session, so a 240x320 cell lands only where a later session
-keeps the machine and its checkpoint. The three 240x320 cells trained in 282, 309 and 340 minutes
-in all (``act``, ``fe_ema_act``, ``fewt``; 1.41-1.70 s per step on average) and rolled out in 5-6.
-A cell that ``benchmarks/cpu_recipe.py`` already ran (TransferCube ``act`` and ``fewt``, seed 0) is
-imported from its committed result JSON when its weights are not on the machine
-(``import_recipe_result``).
-
-``--plan`` lists every cell, the step its checkpoint reached, and the time left, priced from the
-finished cells of the same resolution on a CPU of the same capability (``plan``). ``--commit``
-git-commits each result (its JSON and analysis file, nothing else) as it lands, with its counts in
-the message, so a machine lost mid-study loses no finished cell (``commit_result``).
+Cost: ``--plan`` prices the cells left from the finished cells of the same resolution on a CPU of
+the same capability; docs/results.md ("Cost and hardware") has the measured costs. ``--jobs 2``
+trains two cells at once with one thread each, about 1.4-1.7x the cells per hour of one cell alone
+on a 2-core CPU. Two of the primary cells (TransferCube ``act`` and ``fewt``, seed 0) are
+``benchmarks/cpu_recipe.py``'s runs: reused when they are on the machine (``--reuse-runs``), and
+imported from its committed result JSON when their weights are not (``import_recipe_result``).
 """
 
 from __future__ import annotations
@@ -593,8 +561,7 @@ def save_analysis(run_dir: Path, out: Path) -> Path:
     sees the same frame. Written atomically as an ``.npz`` of ``episode`` (its file name), ``frame``
     ``(H, W, 3)`` uint8, ``gradcam`` and ``layercam`` ``(H, W)`` of the first action over backbone
     layer4, and, where the policy has TS-DWT, ``tsdwt_weights``, ``tsdwt_before``, ``tsdwt_after``
-    ``(L, C)`` (``tsdwt_attention``); maps and tokens in float16, 30-41 kB compressed
-    (the two Insertion cells of 2026-12-16).
+    ``(L, C)`` (``tsdwt_attention``); maps and tokens in float16, tens of kB compressed.
     """
     import numpy as np
 
@@ -830,10 +797,9 @@ def plan(cells: list[Cell], todo: list[Cell], rows: list[dict], runs: Path, step
 def run_shards(todo: list[Cell], args, argv: list[str], log_dir: Path) -> None:
     """Run ``todo`` in ``args.jobs`` processes of one torch thread each (cells dealt out in turn).
 
-    The demonstrations are recorded first, so no two processes record the same task. On the 2-core
-    CPU, 2026-12-15: two one-thread 12k-step trainings side by side ran at 3.0-3.7 steps/s each
-    (12k steps in 3880 and 3936 s: 6.1 together on average), where one ``fewt`` training with both
-    threads ran at 4.0-4.25 (docs/results.md).
+    The demonstrations are recorded first, so no two processes record the same task. Two one-thread
+    trainings side by side give more cells per hour than one two-thread training on a 2-core CPU
+    (docs/results.md, "Cost and hardware").
     Each shard logs to ``log_dir/shard<i>.log``. The shards end with this process: when it is stopped
     (Ctrl-C, SIGTERM) it terminates them, and each one is also asked to get SIGTERM when its parent
     dies (Linux's ``PR_SET_PDEATHSIG``, for a SIGKILL), so no orphan goes on training a cell that a
