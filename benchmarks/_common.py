@@ -16,7 +16,7 @@ if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 
 # The study helpers live with the studies; table3.py and cpu_recipe.py take them from here.
-from experiments.common import cpu_kind, cpu_model, git_commit, recipe_inference, write_json  # noqa: E402,F401
+from experiments.common import cpu_kind, cpu_model, git_commit, recipe_inference, table, write_json  # noqa: E402,F401
 
 
 def median_ms(fn: Callable[[], object], repeats: int = 20, warmup: int = 3) -> float:
@@ -42,10 +42,3 @@ def machine() -> str:
         f"{cpu_model()} ({cpu_kind()}), {os.cpu_count()} cores, torch {torch.__version__}, "
         f"{torch.get_num_threads()} threads, python {platform.python_version()}"
     )
-
-
-def table(header: list[str], rows: list[list[str]]) -> str:
-    """A markdown table."""
-    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    out += ["| " + " | ".join(r) + " |" for r in rows]
-    return "\n".join(out)

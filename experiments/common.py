@@ -11,7 +11,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 logger = logging.getLogger(__name__)
 
-__all__ = ["ROOT", "commit_result", "cpu_kind", "cpu_model", "git_commit", "recipe_inference", "write_json"]
+__all__ = ["ROOT", "commit_result", "cpu_kind", "cpu_model", "git_commit", "recipe_inference", "table", "write_json"]
 
 
 def git_commit() -> str:
@@ -21,6 +21,13 @@ def git_commit() -> str:
                               check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+
+
+def table(header, rows) -> str:
+    """A markdown table of ``header`` and ``rows`` (sequences of strings)."""
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(out)
 
 
 def write_json(path, obj: dict) -> None:

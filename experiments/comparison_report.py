@@ -9,10 +9,11 @@ from __future__ import annotations
 import math
 import statistics
 from collections import defaultdict
-from collections.abc import Sequence
 from pathlib import Path
 
 from fewt_policy import stats
+
+from .common import table
 
 BASELINE = "act"
 THRESHOLD = 0.8  # the "time to 80%" of the development curve
@@ -23,12 +24,6 @@ __all__ = ["curve_summary", "effects", "headline", "main_table", "replace_block"
 def _pct(k: int, n: int) -> str:
     lo, hi = stats.wilson_interval(k, n)
     return f"{100 * k / n:.0f}% ({100 * lo:.0f}-{100 * hi:.0f})"
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    out += ["| " + " | ".join(r) + " |" for r in rows]
-    return "\n".join(out)
 
 
 def _by_preset(rows: list[dict]) -> dict[str, list[dict]]:
@@ -57,7 +52,7 @@ def main_table(rows: list[dict]) -> str:
         per_seed = ", ".join(f"{r['test']['successes']}/{r['test']['episodes']}" for r in runs)
         minutes = statistics.median(r["train_seconds"] / 60 for r in runs if r.get("train_seconds"))
         out.append([preset, str(len(runs)), f"{k}/{n}", _pct(k, n), per_seed, f"{minutes:.0f}", _precision(runs)])
-    return _table(["preset", "training seeds", "test successes", "pooled (Wilson 95%)", "per seed (seeds in order)",
+    return table(["preset", "training seeds", "test successes", "pooled (Wilson 95%)", "per seed (seeds in order)",
                    "median train min", "CPU, precision"], out)
 
 
@@ -67,7 +62,7 @@ def effects(rows: list[dict], baseline: str = BASELINE) -> tuple[str, list[dict]
     if baseline not in groups:
         return f"(no {baseline} runs yet)", []
     base = test_outcomes(groups[baseline])
-    table, found = [], []
+    lines, found = [], []
     for preset, runs in groups.items():
         if preset == baseline:
             continue
@@ -90,15 +85,15 @@ def effects(rows: list[dict], baseline: str = BASELINE) -> tuple[str, list[dict]
         t_text = f"{100 * t.estimate:+.1f} ({100 * t.low:+.1f} to {100 * t.high:+.1f})" if t else "-"
         verdict = "resolved" if boot.resolved else ("not resolved" + (f"; ~{need} seeds for 80% power"
                                                                         if need else ""))
-        table.append([f"{preset} − {baseline}", str(len(seeds)),
+        lines.append([f"{preset} − {baseline}", str(len(seeds)),
                       f"{100 * boot.estimate:+.1f} ({100 * boot.low:+.1f} to {100 * boot.high:+.1f})", t_text,
                       ", ".join(f"{100 * d:+.0f}" for d in diffs), f"{p_mcnemar:.3g} ({a_only} vs {b_only})",
                       f"{p_fisher:.3g}", verdict])
-    if not table:
+    if not lines:
         return f"(no other preset shares a finished training seed with {baseline} yet)", found
     header = ["effect (points)", "seeds", "paired bootstrap 95%", "t over seeds 95%", "per seed",
               "McNemar exact p (only-baseline vs only-other)", "Fisher exact p (pooled)", "verdict"]
-    return _table(header, table), found
+    return table(header, lines), found
 
 
 def curve_summary(runs: list[dict]) -> dict[str, list[float]]:
@@ -143,7 +138,7 @@ def threshold_table(rows: list[dict], threshold: float = THRESHOLD) -> str:
         else:
             med = "not reached by most seeds"
         out.append([preset, f"{len(reached)}/{len(runs)}", each, med, _precision(runs)])
-    return _table(["preset", f"seeds reaching {100 * threshold:.0f}%", "first step at or above (per seed)",
+    return table(["preset", f"seeds reaching {100 * threshold:.0f}%", "first step at or above (per seed)",
                    "median over seeds", "CPU, precision"], out)
 
 
