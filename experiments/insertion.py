@@ -119,6 +119,10 @@ LEVERS: dict[str, Lever] = {
     "wrists": Lever(cameras=("top", "left_wrist", "right_wrist"),
                     note="top and both wrist cameras, 120x160 each"),
     "shift_2": Lever(overrides={"augment_shift": 2}, note="random 2 px shifts of every image"),
+    # Diffusion Policy crops 84x84 images to 76x76 (90%); the same ratio of 120x160.
+    "crop_90": Lever(overrides={"image_crop": (108, 144)},
+                     note="Diffusion Policy's random crop: 108x144 windows of 120x160 in training, "
+                          "the centre one at inference"),
 }
 
 

@@ -40,6 +40,10 @@ class FEWTConfig:
         imu_dim: IMU size (6: 3 linear velocity + 3 linear acceleration).
         cameras: Camera names, in the order the images are stacked.
         image_size: ``(H, W)`` of the images the policy sees; datasets resize to it.
+        image_crop: ``(h, w)`` window the network reads of each ``image_size`` image, or ``None``
+            (ACT: the whole image). Diffusion Policy's crop augmentation: a random window of each
+            image in training, the centre one at inference, with no resampling, so the pixels keep
+            their exact geometry. The border outside the centre window is not seen at inference.
         backbone: timm model name of the image backbone (a ResNet).
         pretrained_backbone: Start the backbone from ImageNet weights (the ``full`` recipe, as ACT):
             ``backbone_weights`` when set, else the weights of ``backbone``'s timm tag from the
@@ -116,6 +120,7 @@ class FEWTConfig:
     imu_dim: int = 6
     cameras: tuple[str, ...] = ("top",)
     image_size: tuple[int, int] = CAMERA_SIZE
+    image_crop: tuple[int, int] | None = None
 
     # Vision backbone.
     backbone: str = "resnet18"
@@ -166,6 +171,8 @@ class FEWTConfig:
         object.__setattr__(self, "image_size", tuple(self.image_size))
         if self.ts_dwt_layers is not None:
             object.__setattr__(self, "ts_dwt_layers", tuple(self.ts_dwt_layers))
+        if self.image_crop is not None:
+            object.__setattr__(self, "image_crop", tuple(self.image_crop))
         for name in ("state_dim", "action_dim", "imu_dim", "hidden_dim", "n_heads", "dim_feedforward",
                      "n_encoder_layers", "n_decoder_layers", "n_vae_encoder_layers", "chunk_size",
                      "latent_dim", "backbone_attn_factor"):
@@ -178,6 +185,13 @@ class FEWTConfig:
             raise ValueError(f"FEWTConfig.cameras has duplicates: {self.cameras!r}")
         if len(self.image_size) != 2 or any(not isinstance(s, int) or s < 32 for s in self.image_size):
             raise ValueError(f"FEWTConfig.image_size must be (H, W) with H, W >= 32; got {self.image_size!r}")
+        if self.image_crop is not None and (
+            len(self.image_crop) != 2
+            or any(not isinstance(s, int) or isinstance(s, bool) or s < 32 for s in self.image_crop)
+            or any(c > s for c, s in zip(self.image_crop, self.image_size))
+        ):
+            raise ValueError(f"FEWTConfig.image_crop must be None or (h, w) with 32 <= h <= {self.image_size[0]} "
+                             f"and 32 <= w <= {self.image_size[1]} (image_size); got {self.image_crop!r}")
         if self.backbone_attn not in BACKBONE_ATTN:
             raise ValueError(f"FEWTConfig.backbone_attn must be one of {BACKBONE_ATTN}; got {self.backbone_attn!r}")
         if self.backbone_norm not in BACKBONE_NORMS:

@@ -52,6 +52,7 @@ __all__ = [
     "TemporalEnsembler",
     "build_backbone",
     "check_frozen_scales",
+    "crop_images",
     "group_norm",
     "random_shift",
     "sinusoid_table",
@@ -100,6 +101,28 @@ def random_shift(images: torch.Tensor, shift: int) -> torch.Tensor:
     flat = F.pad(images.flatten(0, 1), (shift, shift, shift, shift), mode="replicate")
     offsets = torch.randint(0, 2 * shift + 1, (flat.shape[0], 2)).tolist()
     crops = [img[:, dy : dy + h, dx : dx + w] for img, (dy, dx) in zip(flat, offsets)]
+    return rearrange(torch.stack(crops), "(b n) c h w -> b n c h w", b=b, n=n)
+
+
+def crop_images(images: torch.Tensor, size: tuple[int, int], random: bool) -> torch.Tensor:
+    """Diffusion Policy's crop augmentation of ``(B, N, 3, H, W)`` images to ``(B, N, 3, h, w)``.
+
+    With ``random`` (training) each image is cut at its own uniformly drawn offset, from torch's global
+    generator (a seeded run is reproducible and resumes exactly); otherwise every image is cut at the
+    centre, rounding the offset down. Pixels are copied, never resampled.
+    """
+    h, w = size
+    big_h, big_w = images.shape[-2:]
+    if h > big_h or w > big_w:
+        raise ValueError(f"crop {h}x{w} is larger than the images, {big_h}x{big_w}")
+    if not random:
+        top, left = (big_h - h) // 2, (big_w - w) // 2
+        return images[..., top : top + h, left : left + w]
+    b, n = images.shape[:2]
+    flat = images.flatten(0, 1)
+    tops = torch.randint(0, big_h - h + 1, (flat.shape[0],)).tolist()
+    lefts = torch.randint(0, big_w - w + 1, (flat.shape[0],)).tolist()
+    crops = [img[:, t : t + h, x : x + w] for img, t, x in zip(flat, tops, lefts)]
     return rearrange(torch.stack(crops), "(b n) c h w -> b n c h w", b=b, n=n)
 
 
@@ -337,7 +360,13 @@ class FEWT(nn.Module):
         return mu, logvar
 
     def image_tokens(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Tokens ``(B, N h w, D)`` and their positions ``(1, N h w, D)`` from ``(B, N, 3, H, W)``."""
+        """Tokens ``(B, N h w, D)`` and their positions ``(1, N h w, D)`` from ``(B, N, 3, H, W)``.
+
+        With ``config.image_crop`` the backbone reads a window of each image: a random one in train
+        mode, the centre one in eval mode (:func:`crop_images`).
+        """
+        if self.config.image_crop is not None:
+            images = crop_images(images, self.config.image_crop, random=self.training)
         b, n = images.shape[:2]
         feats = self.input_proj(self.backbone.forward_features(images.flatten(0, 1)))  # (B N, D, h, w)
         h, w = feats.shape[-2:]

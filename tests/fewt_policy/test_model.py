@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from fewt_policy import PRESETS, FEWTConfig, FEWTPolicy, TemporalEnsembler, make_config, make_policy
+from fewt_policy.modeling_fewt import crop_images
 from tests.fewt_policy.episodes import tiny_config
 
 
@@ -181,6 +182,8 @@ def test_bad_batches_raise(mutate, match):
         (dict(temporal_ensemble_coeff=0.01, n_action_steps=10), "n_action_steps=1"),
         (dict(image_size=(16, 16)), "image_size"),
         (dict(cameras=()), "cameras"),
+        (dict(image_size=(96, 128), image_crop=(96, 130)), r"image_crop must be None or \(h, w\).*\(96, 130\)"),
+        (dict(image_crop=(16, 16)), "image_crop"),
     ],
 )
 def test_bad_configs_raise(kwargs, match):
@@ -240,3 +243,53 @@ def test_temporal_ensemble_coeff_is_a_number_or_none():
         with pytest.raises(ValueError, match=r"temporal_ensemble_coeff must be None \(the chunk queue\) or a number"):
             make_config("act", "cpu", temporal_ensemble_coeff=bad)
     assert make_config("act", "cpu", temporal_ensemble_coeff=0.01, n_action_steps=1).action_steps == 1
+
+
+def _coordinate_images(b, n, h, w):
+    """Images whose every pixel holds ``1000 y + x``, so a crop's values say where it was cut."""
+    yx = torch.arange(h)[:, None] * 1000 + torch.arange(w)[None, :]
+    return yx.float().expand(b, n, 3, h, w).clone()
+
+
+def test_crop_images_cuts_windows_without_resampling():
+    images = _coordinate_images(4, 2, 40, 50)
+    centre = crop_images(images, (33, 42), random=False)
+    assert centre.shape == (4, 2, 3, 33, 42)
+    assert centre[0, 0, 0, 0, 0].item() == 3 * 1000 + 4  # offsets (40 - 33) // 2 and (50 - 42) // 2
+    torch.manual_seed(0)
+    offsets = set()
+    for _ in range(50):
+        crops = crop_images(images, (33, 42), random=True)
+        corner = crops[..., 0, 0, 0].flatten().long()  # (B N,) top-left values
+        for top, left in zip((corner // 1000).tolist(), (corner % 1000).tolist()):
+            assert 0 <= top <= 7 and 0 <= left <= 8
+            offsets.add((top, left))
+        # every crop is the exact window of the original at its offset
+        expected = _coordinate_images(1, 1, 40, 50)[0, 0, 0, top : top + 33, left : left + 42]
+        torch.testing.assert_close(crops[-1, -1, 0], expected, rtol=0, atol=0)
+    assert {t for t, _ in offsets} == set(range(8)) and {x for _, x in offsets} == set(range(9))
+    with pytest.raises(ValueError, match="crop 41x42 is larger than the images, 40x50"):
+        crop_images(images, (41, 42), random=False)
+
+
+def test_image_crop_reads_the_centre_window_at_inference_and_trains_on_random_ones():
+    cfg = tiny_config(image_crop=(tiny_config().image_size[0] - 8, tiny_config().image_size[1] - 8))
+    torch.manual_seed(0)
+    policy = FEWTPolicy(cfg).eval()
+    obs = make_batch(cfg, b=1)
+    del obs["actions"], obs["is_pad"]
+    before = policy.predict_action_chunk(obs)
+    border = {**obs, "images": obs["images"].clone()}
+    border["images"][..., :4, :] = 1.0 - border["images"][..., :4, :]  # outside the centre window
+    border["images"][..., :, -4:] = 1.0 - border["images"][..., :, -4:]
+    torch.testing.assert_close(policy.predict_action_chunk(border), before)
+    inside = {**obs, "images": obs["images"].clone()}
+    inside["images"][..., 4:8, 4:8] = 1.0 - inside["images"][..., 4:8, 4:8]
+    assert not torch.allclose(policy.predict_action_chunk(inside), before)
+    # in training the windows move: without the CVAE's sampling or dropout, the same batch gives
+    # one loss without a crop and different ones with it
+    batch = make_batch(cfg)
+    for crop, n_losses in ((None, 1), (cfg.image_crop, 4)):
+        torch.manual_seed(1)
+        policy = FEWTPolicy(cfg.replace(image_crop=crop, use_vae=False)).train()
+        assert len({policy(batch)[0].item() for _ in range(4)}) == n_losses
