@@ -110,19 +110,24 @@ class Lever:
         return split_overrides(self.overrides)[0]
 
 
-# Roughly by expected value per CPU hour (the order). Their costs at the recipe's 12k steps
-# and 120x160 are in docs/results.md once measured.
+# Roughly by expected value per CPU hour, which puts the levers that cost one baseline run first.
+# top_zoom leads them: every Insertion cell of the recipe fails at the last, sub-pixel stage, and in
+# the top camera at 120x160 the whole area where the peg and the socket start is about 37x19
+# pixels (sim_tasks.constants.TOP_ZOOM_FOVY). wrists renders and encodes three images, and
+# steps_36k trains 3x as long. Their costs at 120x160 are in docs/results.md once measured.
 LEVERS: dict[str, Lever] = {
     "baseline": Lever(note="the cpu recipe unchanged"),
+    "top_zoom": Lever(cameras=("top_zoom",),
+                      note="the work area from above at 2.5x the top camera's pixels per cm, in its place"),
     "demos_200": Lever(demos=200, note="4x the scripted demonstrations"),
-    "steps_36k": Lever(steps=36_000, note="3x the training steps"),
-    "wrists": Lever(cameras=("top", "left_wrist", "right_wrist"),
-                    note="top and both wrist cameras, 120x160 each"),
     "shift_2": Lever(overrides={"augment_shift": 2}, note="random 2 px shifts of every image"),
     # Diffusion Policy crops 84x84 images to 76x76 (90%); the same ratio of 120x160.
     "crop_90": Lever(overrides={"image_crop": (108, 144)},
                      note="Diffusion Policy's random crop: 108x144 windows of 120x160 in training, "
                           "the centre one at inference"),
+    "wrists": Lever(cameras=("top", "left_wrist", "right_wrist"),
+                    note="top and both wrist cameras, 120x160 each"),
+    "steps_36k": Lever(steps=36_000, note="3x the training steps"),
 }
 
 

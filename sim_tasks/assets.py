@@ -12,8 +12,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-__all__ = ["aloha_assets_dir", "fix_mocap_welds", "joint_dof_size", "joint_qpos_size", "mount_wrist_cameras",
-           "remove_scene_objects"]
+__all__ = ["add_top_zoom_camera", "aloha_assets_dir", "fix_mocap_welds", "joint_dof_size", "joint_qpos_size",
+           "mount_wrist_cameras", "remove_scene_objects"]
 
 
 def remove_scene_objects(spec: mujoco.MjSpec) -> None:
@@ -101,3 +101,17 @@ def mount_wrist_cameras(spec: mujoco.MjSpec, names: Sequence[str], fovy: float) 
         cam.quat = quat
         cam.fovy = float(fovy)
 
+
+
+def add_top_zoom_camera(spec: mujoco.MjSpec, offset: Sequence[float], fovy: float) -> None:
+    """Add ``top_zoom`` beside gym-aloha's ``top`` camera: on the same body, moved by ``offset`` in its
+    frame, looking straight down as ``top`` does (``sim_tasks.constants.TOP_ZOOM_FOVY`` says why).
+
+    ``top`` aims at the table below it (``mode="targetbody"``), which leaves its frame level with
+    the body's: ``top_zoom`` keeps that frame fixed.
+    """
+    top = spec.camera("top")
+    if top is None:
+        raise ValueError("the scene has no 'top' camera to place 'top_zoom' beside")
+    top.parent.add_camera(name="top_zoom", pos=np.asarray(top.pos, dtype=float) + np.asarray(offset, dtype=float),
+                          quat=[1.0, 0.0, 0.0, 0.0], fovy=float(fovy), mode=mujoco.mjtCamLight.mjCAMLIGHT_FIXED)

@@ -25,7 +25,7 @@ from gymnasium import spaces
 
 from fewt_io.episodes import CAMERA_SIZE
 
-from .assets import mount_wrist_cameras
+from .assets import add_top_zoom_camera, mount_wrist_cameras
 from .constants import (
     CAMERAS,
     EE_START_LEFT,
@@ -33,6 +33,8 @@ from .constants import (
     FINGERS,
     N_SUBSTEPS,
     START_ARM_POSE,
+    TOP_ZOOM_FOVY,
+    TOP_ZOOM_OFFSET,
     WRIST_CAMERAS,
     WRIST_FOVY,
     normalize_gripper_position,
@@ -89,8 +91,9 @@ class BimanualEnv(gym.Env):
 
     Args:
         task: The task.
-        cameras: Cameras to render (any of ``top``, ``angle``, ``left_wrist``, ``right_wrist``); none
-            means no rendering at all.
+        cameras: Cameras to render (any of ``top``, ``angle``, ``left_wrist``, ``right_wrist`` and
+            ``top_zoom``, the work area seen from above at 2.5x ``top``'s pixels per cm:
+            ``sim_tasks.constants.TOP_ZOOM_FOVY``); none means no rendering at all.
         image_size: ``(H, W)`` of every rendered image.
         shadows: Render shadows (off by default: much faster on a CPU; docs/benchmarks.md).
         reflections: Render reflections (off by default).
@@ -134,6 +137,7 @@ class BimanualEnv(gym.Env):
         self.wrist_fovy = wrist_fovy
         if wrist_fovy is not None:
             mount_wrist_cameras(spec, WRIST_CAMERAS, wrist_fovy)
+        add_top_zoom_camera(spec, TOP_ZOOM_OFFSET, TOP_ZOOM_FOVY)
         h, w = self.image_size
         spec.visual.global_.offheight = max(spec.visual.global_.offheight, h)
         spec.visual.global_.offwidth = max(spec.visual.global_.offwidth, w)

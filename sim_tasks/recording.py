@@ -28,7 +28,7 @@ from fewt_io.worker_pool import worker_pool
 
 from . import __version__
 from .catalog import EPISODE_LEN
-from .constants import WRIST_CAMERAS, WRIST_FOVY
+from .constants import OWN_FOVY
 from .seeds import TRAIN
 
 logger = logging.getLogger(__name__)
@@ -132,10 +132,14 @@ def _record_seed(task_name: str, seed: int, out: str, cameras, image_size, compr
             "env_state": ep.env_state, "reward": ep.reward, "imu": ep.imu}
     attrs = {"task": task_name, "seed": seed, "version": _version(), "max_stage": ep.max_stage,
              "cameras": ",".join(cameras)}
-    if any(c in WRIST_CAMERAS for c in cameras):
-        attrs["wrist_fovy"] = WRIST_FOVY  # the environments' default, which the replay used
+    attrs.update(_own_fovy(cameras))  # the environments' defaults, which the replay used
     write_episode(staging, data, attrs, compression)
     return seed, True, ep.max_stage, str(staging)
+
+
+def _own_fovy(cameras) -> dict[str, float]:
+    """The episode attributes that record the fields of view of ``cameras`` that are ours, not gym-aloha's."""
+    return dict(OWN_FOVY[c] for c in cameras if c in OWN_FOVY)
 
 
 def _existing(cfg: RecordConfig) -> dict[int, int]:
@@ -150,10 +154,11 @@ def _existing(cfg: RecordConfig) -> dict[int, int]:
             info = read_episode_info(path)
             with h5py.File(path, "r") as f:
                 task, seed = f.attrs.get("task"), int(f.attrs.get("seed", -1))
-                fovy = f.attrs.get("wrist_fovy")
+                stored = {key: f.attrs.get(key) for key in _own_fovy(cfg.cameras)}
             ok = task == cfg.task and set(cfg.cameras) <= set(info.cameras)
-            if any(c in WRIST_CAMERAS for c in cfg.cameras):  # wrist frames from another field of view
-                ok = ok and fovy is not None and float(fovy) == WRIST_FOVY
+            # frames from another field of view than ours are not the episodes asked for
+            ok = ok and all(stored[key] is not None and float(stored[key]) == fovy
+                            for key, fovy in _own_fovy(cfg.cameras).items())
         except (DatasetError, OSError, ValueError) as err:
             logger.warning("removing invalid %s: %s", path, err)
             ok = False

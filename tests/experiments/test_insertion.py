@@ -47,6 +47,6 @@ def test_a_changed_lever_is_a_new_result_and_bad_levers_are_refused(tmp_path):
         _cfg(tmp_path, levers=["nope"])
     with pytest.raises(ValueError, match="demos"):
         Lever(demos=0)
-    assert set(insertion.LEVERS) >= {"baseline", "demos_200", "steps_36k", "wrists", "shift_2", "crop_90"}
+    assert set(insertion.LEVERS) >= {"baseline", "top_zoom", "demos_200", "steps_36k", "wrists", "shift_2", "crop_90"}
     with pytest.raises(ValueError, match="image_crop"):
         Lever(overrides={"image_crop": (121, 144)})  # larger than the recipe's 120x160

@@ -270,3 +270,28 @@ def test_wrist_cameras_are_fixed_to_the_grippers_and_see_what_they_hold():
     assert len(red_after_grasp) > 20 and all(red_after_grasp)  # the held cube is where the geometry puts it
     with pytest.raises(ValueError, match="wrist_fovy"):
         task.make_env(cameras=(), wrist_fovy=180)
+
+
+def test_top_zoom_shows_the_work_area_where_a_pinhole_camera_over_it_would():
+    """``top_zoom`` against the closed form of a downward pinhole camera at (0, 0.5, 0.8) with
+    TOP_ZOOM_FOVY; the cube covers (tan 39 / tan 18)^2 = 6.2x the pixels it does in ``top``."""
+    from sim_tasks.constants import TOP_ZOOM_FOVY
+
+    size = (120, 160)
+    env = make_task("transfer_cube").make_env(cameras=("top", "top_zoom"), image_size=size)
+    try:
+        obs, _ = env.reset(seed=5)
+        x, y, z = env.data.body("box").xpos
+        focal = (size[0] / 2) / np.tan(np.radians(TOP_ZOOM_FOVY) / 2)
+        top_of_cube = 0.8 - (z + 0.02)  # depth of the cube's top face (half-size 0.02)
+        u, v = size[1] / 2 + focal * x / top_of_cube, size[0] / 2 - focal * (y - 0.5) / top_of_cube
+        image = obs["images"]["top_zoom"].astype(int)
+        red = (image[..., 0] > 150) & (image[..., 1] < 100) & (image[..., 2] < 100)
+        assert red[int(v) - 1 : int(v) + 2, int(u) - 1 : int(u) + 2].all()
+        top = obs["images"]["top"].astype(int)
+        red_top = (top[..., 0] > 150) & (top[..., 1] < 100) & (top[..., 2] < 100)
+        ratio = red.sum() / red_top.sum()
+        expected = (np.tan(np.radians(39)) / np.tan(np.radians(TOP_ZOOM_FOVY / 2))) ** 2
+        assert ratio == pytest.approx(expected, rel=0.25)
+    finally:
+        env.close()

@@ -66,22 +66,26 @@ def test_record_round_trip_resume_and_video(tmp_path):
     assert gif.stat().st_size > 0
 
 
-def test_wrist_frames_record_their_field_of_view_and_others_are_remade(tmp_path):
-    from sim_tasks.constants import WRIST_FOVY
+def test_our_fields_of_view_are_recorded_and_frames_from_others_are_remade(tmp_path):
+    from sim_tasks.constants import TOP_ZOOM_FOVY, WRIST_FOVY
 
     out = tmp_path / "data"
-    cfg = RecordConfig(task="transfer_cube", episodes=1, out=str(out), cameras=("top", "left_wrist"),
+    cfg = RecordConfig(task="transfer_cube", episodes=1, out=str(out), cameras=("top", "left_wrist", "top_zoom"),
                        image_size=(24, 32), progress=False)
     record(cfg)
     path = out / "episode_0.hdf5"
-    assert set(read_episode_info(path).cameras) == {"top", "left_wrist"}
-    with h5py.File(path, "r+") as f:
-        assert f.attrs["wrist_fovy"] == WRIST_FOVY
-        del f.attrs["wrist_fovy"]  # as an episode recorded with gym-aloha's 20-degree wrist cameras
-    summary = record(cfg)
-    assert summary.kept == 0 and summary.succeeded == 1  # re-recorded, not mixed with other frames
-    with h5py.File(path) as f:
-        assert f.attrs["wrist_fovy"] == WRIST_FOVY
+    assert set(read_episode_info(path).cameras) == {"top", "left_wrist", "top_zoom"}
+    for key, fovy, other in (("wrist_fovy", WRIST_FOVY, None), ("top_zoom_fovy", TOP_ZOOM_FOVY, 30.0)):
+        with h5py.File(path, "r+") as f:
+            assert f.attrs[key] == fovy
+            if other is None:
+                del f.attrs[key]  # as an episode recorded with gym-aloha's 20-degree wrist cameras
+            else:
+                f.attrs[key] = other  # as one recorded with another zoom
+        summary = record(cfg)
+        assert summary.kept == 0 and summary.succeeded == 1  # re-recorded, not mixed with other frames
+        with h5py.File(path) as f:
+            assert f.attrs[key] == fovy
 
 
 def _make_file(path, n=10, **overrides):
