@@ -279,7 +279,7 @@ def _t_interval(values: list[float]) -> str:
 
     mean, sd = statistics.mean(values), statistics.stdev(values)
     half = t.ppf(0.975, len(values) - 1) * sd / math.sqrt(len(values))
-    return f"{mean:.2f} ({mean - half:.2f}-{mean + half:.2f})"
+    return f"{mean:.2f} ({mean - half:.2f} to {mean + half:.2f})"  # "to": a bound can be negative
 
 
 def report(results_dir: str | os.PathLike) -> str:
@@ -296,12 +296,14 @@ def report(results_dir: str | os.PathLike) -> str:
             runs = sorted(runs, key=lambda r: r["seed"])
             errors = [r["test_error_px"] for r in runs]
             rows.append([block, str(len(runs)), _t_interval(errors), ", ".join(f"{e:.2f}" for e in errors),
-                         f"{runs[0]['params']:,}", f"{statistics.median(r['seconds_per_step'] for r in runs):.2f}",
+                         f"{runs[0]['params']:,}",
+                         # per seed, not a median: seeds can run on CPUs of several times each other's speed
+                         ", ".join(f"{r['seconds_per_step']:.2f}" for r in runs),
                          ", ".join(sorted({f"{r['cpu']}, {'bf16' if r.get('bf16') else 'fp32'} "
                                            f"({r['torch_threads']} threads)" for r in runs}))])
         out.append(f"### {task}: test error of the objects' image centres, pixels at "
                    f"{runs[0]['config']['image_size'][0]}x{runs[0]['config']['image_size'][1]}\n")
-        out.append(table(["block", "seeds", "mean (95% t over seeds)", "per seed", "params", "s per step",
+        out.append(table(["block", "seeds", "mean (95% t over seeds)", "per seed", "params", "s per step (per seed)",
                           "CPU, precision"],
                          rows))
         out.append("")

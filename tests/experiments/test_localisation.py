@@ -47,3 +47,15 @@ def test_a_tiny_study_runs_resumes_and_reports(tmp_path):
     first = loc.run_one(stopped, "transfer_cube", "none", 0)
     again = loc.run_one(stopped, "transfer_cube", "none", 0)  # resumes at step 2 from the checkpoint
     assert again["test_error_px"] == pytest.approx(first["test_error_px"], rel=1e-5)
+
+
+def test_interval_over_seeds_is_scipys_t_interval_and_reads_with_a_negative_bound():
+    from scipy import stats
+
+    from experiments import localisation as loc
+
+    errors = [0.17, 0.14]  # two seeds: the lower bound is below zero
+    low, high = stats.t.interval(0.95, len(errors) - 1, loc=np.mean(errors), scale=stats.sem(errors))
+    assert low < 0
+    assert loc._t_interval(errors) == f"{np.mean(errors):.2f} ({low:.2f} to {high:.2f})"
+    assert loc._t_interval([0.12]) == "0.12 (one seed)"
