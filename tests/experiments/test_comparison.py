@@ -48,9 +48,10 @@ def test_tiny_study_records_every_rollout_and_skips_on_rerun(tmp_path):
 def test_the_protocol_runs_on_insertion_with_a_lever(tmp_path):
     from experiments.insertion import Lever
 
-    lever = Lever(demos=1, steps=2, cameras=("top", "right_wrist"))
+    # one step, so one development rollout: the tiny TransferCube study above checks the curve's steps
+    lever = Lever(demos=1, steps=1, cameras=("top", "right_wrist"))
     cfg = _cfg(tmp_path, task="insertion", lever=lever, demos=50, steps=None)
-    assert (cfg.demos, cfg.steps, cfg.kept_steps()) == (1, 2, [1, 2])
+    assert (cfg.demos, cfg.steps, cfg.kept_steps()) == (1, 1, [1])
     (r,) = comparison.run(cfg)
     assert r["task"] == "insertion" and r["lever"] == lever.definition()
     assert r["policy_config"]["cameras"] == ["top", "right_wrist"]

@@ -106,7 +106,7 @@ def test_stopped_training_saves_the_step_it_reached(tmp_path, signum, ctrl_c_as_
 
     data = write_episodes(tmp_path / "data", n=3)
     full, part = tmp_path / "full", tmp_path / "part"
-    steps = 60  # long enough that the signal lands mid-run
+    steps = 24  # the signal goes after step 3 and lands at the end of the step it meets: mid-run
     # With a DataLoader worker, and the signal sent to the whole process group, as a scheduler's
     # preemption or a Ctrl-C in a terminal does: the worker gets it too.
     args = lambda out: [*_train_args(data, out, steps), "--save-every", str(10 * steps), "--val-every",  # noqa: E731

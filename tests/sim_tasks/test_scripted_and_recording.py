@@ -67,25 +67,41 @@ def test_record_round_trip_resume_and_video(tmp_path):
 
 
 def test_our_fields_of_view_are_recorded_and_frames_from_others_are_remade(tmp_path):
+    import shutil
+
     from sim_tasks.constants import TOP_ZOOM_FOVY, WRIST_FOVY
+    from sim_tasks.recording import _existing
 
     out = tmp_path / "data"
-    cfg = RecordConfig(task="transfer_cube", episodes=1, out=str(out), cameras=("top", "left_wrist", "top_zoom"),
+    # only our own cameras: each records its field of view, and each costs a render per step
+    cfg = RecordConfig(task="transfer_cube", episodes=1, out=str(out), cameras=("left_wrist", "top_zoom"),
                        image_size=(24, 32), progress=False)
     record(cfg)
-    path = out / "episode_0.hdf5"
-    assert set(read_episode_info(path).cameras) == {"top", "left_wrist", "top_zoom"}
-    for key, fovy, other in (("wrist_fovy", WRIST_FOVY, None), ("top_zoom_fovy", TOP_ZOOM_FOVY, 30.0)):
+    path, good = out / "episode_0.hdf5", tmp_path / "good.hdf5"
+    assert set(read_episode_info(path).cameras) == {"left_wrist", "top_zoom"}
+    shutil.copy(path, good)
+    with h5py.File(path) as f:
+        assert f.attrs["wrist_fovy"] == WRIST_FOVY and f.attrs["top_zoom_fovy"] == TOP_ZOOM_FOVY
+    # An episode without the attribute (gym-aloha's 20-degree wrist cameras) or with another zoom is
+    # not kept; the check is the one record() makes before it records what is missing.
+    for key, other in (("wrist_fovy", None), ("top_zoom_fovy", 30.0)):
+        shutil.copy(good, path)
         with h5py.File(path, "r+") as f:
-            assert f.attrs[key] == fovy
             if other is None:
-                del f.attrs[key]  # as an episode recorded with gym-aloha's 20-degree wrist cameras
+                del f.attrs[key]
             else:
-                f.attrs[key] = other  # as one recorded with another zoom
-        summary = record(cfg)
-        assert summary.kept == 0 and summary.succeeded == 1  # re-recorded, not mixed with other frames
-        with h5py.File(path) as f:
-            assert f.attrs[key] == fovy
+                f.attrs[key] = other
+        assert _existing(cfg) == {} and not path.exists(), key
+    # and record() re-records such an episode instead of mixing it with frames of its own cameras
+    shutil.copy(good, path)
+    with h5py.File(path, "r+") as f:
+        f.attrs["top_zoom_fovy"] = 30.0
+    summary = record(cfg)
+    assert summary.kept == 0 and summary.succeeded == 1
+    with h5py.File(path) as f:
+        assert f.attrs["top_zoom_fovy"] == TOP_ZOOM_FOVY and f.attrs["wrist_fovy"] == WRIST_FOVY
+        seed = int(f.attrs["seed"])
+    assert _existing(cfg) == {0: seed}  # its own episode is kept
 
 
 def _make_file(path, n=10, **overrides):
