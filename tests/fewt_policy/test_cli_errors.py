@@ -1,21 +1,40 @@
-"""A user's mistake through the real ``fewt`` command: one line, the right exit code, nothing started."""
+"""A user's mistake through ``fewt``'s entry point: one line, the right exit code, nothing started."""
 
+import contextlib
+import io
 import os
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import pytest
 import torch
 
+from fewt_policy.cli import main
 from tests.fewt_policy.episodes import write_episodes
 
 pytestmark = pytest.mark.slow
 
 
-def fewt(*args, cwd=None):
+def fewt(*args) -> SimpleNamespace:
+    """``fewt *args`` in this process: ``main()`` as the console script calls it, with its stdout and
+    stderr captured and argparse's exit turned into the exit code. A fresh Python per command costs 3-4 s
+    here, more than any of these failing commands; the console script itself is run as a process in
+    :func:`test_the_console_script_exits_with_mains_code_and_prints_the_traceback_only_with_verbose`."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(list(args))
+        except SystemExit as exit_:  # argparse's usage errors
+            code = exit_.code
+    return SimpleNamespace(returncode=code, stdout=out.getvalue(), stderr=err.getvalue())
+
+
+def fewt_process(*args) -> subprocess.CompletedProcess:
+    """``fewt *args`` as a user runs it: a new Python through the console script's module."""
     env = dict(os.environ, MUJOCO_GL="egl")
     return subprocess.run([sys.executable, "-m", "fewt_policy.cli", *args], capture_output=True, text=True,
-                          timeout=300, env=env, cwd=cwd)
+                          timeout=300, env=env)
 
 
 def assert_one_line_error(res, command: str, code: int, *needles: str):
@@ -60,8 +79,13 @@ def test_train_errors(tmp_path):
     assert not out.exists()  # nothing was started
 
 
-def test_train_traceback_only_with_verbose(tmp_path):
-    res = fewt("-v", "train", "--data", str(tmp_path / "missing"), "--steps", "1")
+def test_the_console_script_exits_with_mains_code_and_prints_the_traceback_only_with_verbose(tmp_path):
+    args = ("train", "--data", str(tmp_path / "missing"), "--steps", "1")
+    res = fewt_process(*args)
+    assert_one_line_error(res, "train", 1, "missing", "does not exist")
+    res = fewt_process("train", "--preset", "actt", "--data", str(tmp_path))  # argparse's exit
+    assert_one_line_error(res, "train", 2, "actt")
+    res = fewt_process("-v", *args)
     assert res.returncode == 1 and "Traceback" in res.stderr
 
 
