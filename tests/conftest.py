@@ -15,8 +15,9 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
 
 
 # The longest tests (1-4 minutes each on the 2-core CI machine: `--durations` in a CI log), longest first.
-LONGEST_FIRST = ("test_closed_loop.py", "test_kill_safety.py", "test_quickstart.py", "test_table3_runner.py",
-                 "test_lerobot.py", "test_scripted_and_recording.py", "test_cli_errors.py", "test_export.py")
+LONGEST_FIRST = ("test_closed_loop.py", "test_kill_safety.py", "test_quickstart.py", "test_table3.py",
+                 "test_lerobot.py", "test_scripted_and_recording.py", "test_cli_output.py", "test_comparison.py",
+                 "test_export.py")
 
 
 def pytest_collection_modifyitems(config, items):
