@@ -2,6 +2,7 @@
 
 import contextlib
 import io
+import logging
 import os
 import subprocess
 import sys
@@ -20,13 +21,20 @@ def fewt(*args) -> SimpleNamespace:
     """``fewt *args`` in this process: ``main()`` as the console script calls it, with its stdout and
     stderr captured and argparse's exit turned into the exit code. A fresh Python per command costs 3-4 s
     here, more than any of these failing commands; the console script itself is run as a process in
-    :func:`test_the_console_script_exits_with_mains_code_and_prints_the_traceback_only_with_verbose`."""
+    :func:`test_the_console_script_exits_with_mains_code_and_prints_the_traceback_only_with_verbose`.
+    Log records go to the captured stderr too, as the console's logging sends them to the terminal, so
+    that a logged traceback is seen."""
     out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main(list(args))
-        except SystemExit as exit_:  # argparse's usage errors
-            code = exit_.code
+    handler = logging.StreamHandler(err)
+    logging.getLogger().addHandler(handler)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main(list(args))
+            except SystemExit as exit_:  # argparse's usage errors
+                code = exit_.code
+    finally:
+        logging.getLogger().removeHandler(handler)
     return SimpleNamespace(returncode=code, stdout=out.getvalue(), stderr=err.getvalue())
 
 
