@@ -53,6 +53,8 @@ OBJECTS = {"transfer_cube": ("box",), "insertion": ("peg", "socket")}
 # the comparison's 100 test rollouts in the test range.
 TRAIN_FRAMES_START = TRAIN.start + 6000
 TEST_FRAMES_START = TEST.start + 5000
+# The published study's figure (docs/zoo.md shows it below the table).
+FIGURE = ROOT / "docs" / "figures" / "localisation.png"
 
 
 @dataclass
@@ -261,7 +263,7 @@ def run(cfg: LocalisationConfig) -> list[dict]:
                         # the published study: docs/zoo.md's table is rebuilt and committed with it
                         # (tests/experiments/test_published_numbers.py holds them equal)
                         write_report(cfg.results)
-                        paths.append(ROOT / "docs" / "zoo.md")
+                        paths += [ROOT / "docs" / "zoo.md", FIGURE]
                     commit_result(paths, f"localisation {cfg.study()}: {task} {block} seed {seed} "
                                   f"{result['test_error_px']:.2f} px ({result['cpu']}, "
                                   f"{result['train_seconds'] / 60:.0f} min)", Path(cfg.runs) / ".commit.lock")
@@ -272,35 +274,53 @@ def run(cfg: LocalisationConfig) -> list[dict]:
 # -- report ------------------------------------------------------------------------------------------
 
 
-def _t_interval(values: list[float]) -> str:
+def t_interval(values: list[float]) -> tuple[float, float | None, float | None]:
+    """Mean and its 95% t interval over seeds (``None`` bounds for one seed)."""
+    mean = statistics.mean(values)
     if len(values) < 2:
-        return f"{values[0]:.2f} (one seed)"
+        return mean, None, None
     from scipy.stats import t  # optional: the analysis extra
 
-    mean, sd = statistics.mean(values), statistics.stdev(values)
-    half = t.ppf(0.975, len(values) - 1) * sd / math.sqrt(len(values))
-    return f"{mean:.2f} ({mean - half:.2f} to {mean + half:.2f})"  # "to": a bound can be negative
+    half = t.ppf(0.975, len(values) - 1) * statistics.stdev(values) / math.sqrt(len(values))
+    return mean, mean - half, mean + half
+
+
+def _t_interval(values: list[float]) -> str:
+    mean, low, high = t_interval(values)
+    if low is None:
+        return f"{mean:.2f} (one seed)"
+    return f"{mean:.2f} ({low:.2f} to {high:.2f})"  # "to": a bound can be negative
+
+
+def _precision(r: dict) -> str:
+    return f"{r['cpu']}, {'bf16' if r.get('bf16') else 'fp32'} ({r['torch_threads']} threads)"
+
+
+def _by_task(results_dir: str | os.PathLike) -> dict[str, list[tuple[str, list[dict]]]]:
+    """``{task: [(block, its runs by seed)]}``, the blocks by mean test error, best first."""
+    found: dict[str, dict[str, list[dict]]] = {}
+    for path in sorted(Path(results_dir).glob("*/*.json")):
+        r = json.loads(path.read_text())
+        found.setdefault(r["task"], {}).setdefault(r["block"], []).append(r)
+    return {task: [(block, sorted(runs, key=lambda r: r["seed"]))
+                   for block, runs in sorted(blocks.items(),
+                                             key=lambda kv: statistics.mean(r["test_error_px"] for r in kv[1]))]
+            for task, blocks in found.items()}
 
 
 def report(results_dir: str | os.PathLike) -> str:
     """Per task, one row per block: test error in pixels (mean over seeds with its 95% t interval, and
     each seed's), parameters and training time per step."""
-    rows_by_task: dict[str, dict[str, list[dict]]] = {}
-    for path in sorted(Path(results_dir).glob("*/*.json")):
-        r = json.loads(path.read_text())
-        rows_by_task.setdefault(r["task"], {}).setdefault(r["block"], []).append(r)
     out = []
-    for task, blocks in rows_by_task.items():
+    for task, blocks in _by_task(results_dir).items():
         rows = []
-        for block, runs in sorted(blocks.items(), key=lambda kv: statistics.mean(r["test_error_px"] for r in kv[1])):
-            runs = sorted(runs, key=lambda r: r["seed"])
+        for block, runs in blocks:
             errors = [r["test_error_px"] for r in runs]
             rows.append([block, str(len(runs)), _t_interval(errors), ", ".join(f"{e:.2f}" for e in errors),
                          f"{runs[0]['params']:,}",
                          # per seed, not a median: seeds can run on CPUs of several times each other's speed
                          ", ".join(f"{r['seconds_per_step']:.2f}" for r in runs),
-                         ", ".join(sorted({f"{r['cpu']}, {'bf16' if r.get('bf16') else 'fp32'} "
-                                           f"({r['torch_threads']} threads)" for r in runs}))])
+                         ", ".join(sorted({_precision(r) for r in runs}))])
         out.append(f"### {task}: test error of the objects' image centres, pixels at "
                    f"{runs[0]['config']['image_size'][0]}x{runs[0]['config']['image_size'][1]}\n")
         out.append(table(["block", "seeds", "mean (95% t over seeds)", "per seed", "params", "s per step (per seed)",
@@ -310,9 +330,29 @@ def report(results_dir: str | os.PathLike) -> str:
     return "\n".join(out) if out else "No run has finished yet."
 
 
+def plot(results_dir: str | os.PathLike, out: str | os.PathLike) -> Path | None:
+    """The report as a figure: per task, each block's seeds as dots (marked by CPU and precision) and
+    their mean with its 95% t interval; ``None`` (nothing written) when no run has finished."""
+    from fewt_policy.analysis.plots import plot_seed_spread  # optional: matplotlib, the analysis extra
+
+    panels = {}
+    for task, blocks in _by_task(results_dir).items():
+        panel = {}
+        for block, runs in blocks:
+            mean, low, high = t_interval([r["test_error_px"] for r in runs])
+            panel[f"{block} ({len(runs)})"] = {"values": [r["test_error_px"] for r in runs],
+                                               "groups": [_precision(r) for r in runs],
+                                               "mean": mean, "low": low, "high": high}
+        panels[f"{task}: mean and 95% t interval over seeds (n)"] = panel
+    if not panels:
+        return None
+    return plot_seed_spread(panels, out, xlabel="test error of the objects' image centres (pixels)")
+
+
 def write_report(results_dir: str | os.PathLike) -> str:
-    """Rebuild the localisation block of docs/zoo.md from the JSON files."""
+    """Rebuild the localisation block of docs/zoo.md, and its figure, from the JSON files."""
     text = report(results_dir)
+    plot(results_dir, FIGURE)
     write_block(ROOT / "docs" / "zoo.md", "localisation-report", text)
     return text
 
@@ -333,7 +373,8 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--no-progress", dest="progress", action="store_false")
     rep = sub.add_parser("report")
     rep.add_argument("--results", default=defaults.results)
-    rep.add_argument("--write", action="store_true", help="also write the table into docs/zoo.md")
+    rep.add_argument("--write", action="store_true", help="also write the table into docs/zoo.md and the figure to "
+                     "docs/figures/localisation.png")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if args.command == "run":

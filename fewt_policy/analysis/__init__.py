@@ -8,6 +8,7 @@ from .gradcam import PolicyCAM, cam_panel, gradcam_maps, gradcam_panel
 from .plots import (
     alpha_history,
     plot_alpha,
+    plot_seed_spread,
     plot_success_distributions,
     plot_training_curves,
     plot_tsdwt_attention,
@@ -23,6 +24,7 @@ __all__ = [
     "gradcam_maps",
     "gradcam_panel",
     "plot_alpha",
+    "plot_seed_spread",
     "plot_success_distributions",
     "plot_training_curves",
     "plot_tsdwt_attention",

@@ -28,6 +28,7 @@ __all__ = [
     "plot_tsdwt_attention",
     "plot_success_distributions",
     "plot_success_vs_step",
+    "plot_seed_spread",
 ]
 
 
@@ -237,4 +238,45 @@ def plot_success_vs_step(curves: Mapping[str, Mapping[str, Sequence[float]]], ou
     ax.set(xlabel="training step", ylabel=ylabel, ylim=(-2, 102), title=title)
     ax.grid(alpha=0.3)
     ax.legend()
+    return _save(fig, out)
+
+
+def plot_seed_spread(panels: Mapping[str, Mapping[str, Mapping]], out: str | os.PathLike, xlabel: str) -> Path:
+    """Per-seed results of several variants, one row each: every seed's value as a dot (its marker says
+    which CPU and precision ran it) and the mean with its interval over seeds as a bar.
+
+    Args:
+        panels: ``{panel title: {row label: {"values": [...], "groups": [...], "mean": m, "low": l, "high": h}}}``,
+            rows drawn top to bottom in their order; ``groups`` names each value's CPU and precision
+            (a legend entry each); ``low``/``high`` ``None`` for a single seed (no bar).
+        out: PNG path.
+        xlabel: The x axis label (the measure and its unit).
+    """
+    if not panels:
+        raise ValueError("plot_seed_spread needs at least one panel; got none")
+    rows = max(len(p) for p in panels.values())
+    fig, axes = subplots(1, len(panels), figsize=(5.5 * len(panels), 0.9 + 0.45 * rows), squeeze=False)
+    markers = "oso^Dv"
+    kinds = sorted({g for p in panels.values() for r in p.values() for g in r["groups"]})
+    for ax, (title, panel) in zip(axes[0], panels.items()):
+        labels = list(panel)
+        for y, label in enumerate(labels):
+            r = panel[label]
+            if r.get("low") is not None:
+                ax.errorbar(r["mean"], y, xerr=[[r["mean"] - r["low"]], [r["high"] - r["mean"]]], fmt="|",
+                            color="k", ms=14, capsize=4, lw=1.2, zorder=2)
+            else:
+                ax.plot(r["mean"], y, "|", color="k", ms=14, zorder=2)
+            for value, group in zip(r["values"], r["groups"]):
+                k = kinds.index(group)
+                ax.scatter(value, y, marker=markers[k % len(markers)], color=f"C{k}", s=28, alpha=0.8, zorder=3,
+                           label=group)
+        ax.set_yticks(range(len(labels)), labels)
+        ax.set_ylim(len(labels) - 0.5, -0.5)  # the first row on top
+        ax.set_xlim(left=min([0.0] + [r["low"] for r in panel.values() if r.get("low") is not None]))
+        ax.set(xlabel=xlabel, title=title)
+        ax.grid(alpha=0.3, axis="x")
+        handles, names = ax.get_legend_handles_labels()
+        unique = dict(zip(names, handles))  # one entry per CPU and precision
+        ax.legend(unique.values(), unique.keys(), fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1))
     return _save(fig, out)

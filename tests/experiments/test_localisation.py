@@ -41,6 +41,12 @@ def test_a_tiny_study_runs_resumes_and_reports(tmp_path):
     assert loc.run(loc.LocalisationConfig(**cfg)) == []  # finished runs are skipped
     text = loc.report(tmp_path / "results")
     assert "| none | 1 |" in text and "| fcanet | 1 |" in text
+    from PIL import Image
+
+    figure = Image.open(loc.plot(tmp_path / "results", tmp_path / "localisation.png"))
+    assert [p["title"] for p in json.loads(figure.info["Description"])] == [
+        "transfer_cube: mean and 95% t interval over seeds (n)"]
+    assert loc.plot(tmp_path / "nothing", tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()
     # a run stopped after its checkpoint at step 2 continues from there to the same result
     stopped = loc.LocalisationConfig(**{**cfg, "blocks": ("none",), "results": str(tmp_path / "r2"),
                                         "runs": str(tmp_path / "runs2"), "steps": 4})

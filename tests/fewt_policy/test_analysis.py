@@ -14,6 +14,7 @@ from fewt_policy.analysis import (  # noqa: E402
     gradcam_maps,
     gradcam_panel,
     plot_alpha,
+    plot_seed_spread,
     plot_success_distributions,
     plot_training_curves,
     plot_tsdwt_attention,
@@ -106,6 +107,18 @@ def test_success_distribution_figure(tmp_path):
             files[label].append(p)
     panels = _figure(plot_success_distributions(files, tmp_path / "violin.png"))
     assert panels[0]["ylabel"] == "success rate (%)"
+
+
+def test_seed_spread_figure_has_a_panel_per_task_and_refuses_no_panels(tmp_path):
+    row = {"values": [0.1, 0.2], "groups": ["AVX2 only, fp32", "AVX-512 bf16, bf16"], "mean": 0.15, "low": -0.5,
+           "high": 0.8}
+    one = {"values": [0.3], "groups": ["AVX2 only, fp32"], "mean": 0.3, "low": None, "high": None}
+    out = plot_seed_spread({"cube": {"ema (2)": row, "ffc (1)": one}, "peg": {"none (1)": one}}, tmp_path / "s",
+                           xlabel="error (px)")
+    assert out.suffix == ".png"
+    assert [(p["title"], p["xlabel"]) for p in _figure(out)] == [("cube", "error (px)"), ("peg", "error (px)")]
+    with pytest.raises(ValueError, match="at least one panel"):
+        plot_seed_spread({}, tmp_path / "empty.png", xlabel="x")
 
 
 def test_cli_flops_writes_tables(tmp_path, capsys):
