@@ -241,6 +241,21 @@ def plot_success_vs_step(curves: Mapping[str, Mapping[str, Sequence[float]]], ou
     return _save(fig, out)
 
 
+SPREAD_MARKERS = "os^Dv<>p"
+
+
+def group_styles(groups: Sequence[str]) -> dict[str, dict[str, str]]:
+    """A distinct marker and colour for each group (a CPU and precision), so the groups stay apart in print
+    as well as in colour.
+
+    Raises:
+        ValueError: more groups than there are distinct markers.
+    """
+    if len(groups) > len(SPREAD_MARKERS):
+        raise ValueError(f"at most {len(SPREAD_MARKERS)} groups get distinct markers; got {len(groups)}: {list(groups)}")
+    return {g: {"marker": SPREAD_MARKERS[k], "color": f"C{k}"} for k, g in enumerate(groups)}
+
+
 def plot_seed_spread(panels: Mapping[str, Mapping[str, Mapping]], out: str | os.PathLike, xlabel: str) -> Path:
     """Per-seed results of several variants, one row each: every seed's value as a dot (its marker says
     which CPU and precision ran it) and the mean with its interval over seeds as a bar.
@@ -256,8 +271,8 @@ def plot_seed_spread(panels: Mapping[str, Mapping[str, Mapping]], out: str | os.
         raise ValueError("plot_seed_spread needs at least one panel; got none")
     rows = max(len(p) for p in panels.values())
     fig, axes = subplots(1, len(panels), figsize=(5.5 * len(panels), 0.9 + 0.45 * rows), squeeze=False)
-    markers = "oso^Dv"
     kinds = sorted({g for p in panels.values() for r in p.values() for g in r["groups"]})
+    styles = group_styles(kinds)
     for ax, (title, panel) in zip(axes[0], panels.items()):
         labels = list(panel)
         for y, label in enumerate(labels):
@@ -268,9 +283,7 @@ def plot_seed_spread(panels: Mapping[str, Mapping[str, Mapping]], out: str | os.
             else:
                 ax.plot(r["mean"], y, "|", color="k", ms=14, zorder=2)
             for value, group in zip(r["values"], r["groups"]):
-                k = kinds.index(group)
-                ax.scatter(value, y, marker=markers[k % len(markers)], color=f"C{k}", s=28, alpha=0.8, zorder=3,
-                           label=group)
+                ax.scatter(value, y, **styles[group], s=28, alpha=0.8, zorder=3, label=group)
         ax.set_yticks(range(len(labels)), labels)
         ax.set_ylim(len(labels) - 0.5, -0.5)  # the first row on top
         ax.set_xlim(left=min([0.0] + [r["low"] for r in panel.values() if r.get("low") is not None]))

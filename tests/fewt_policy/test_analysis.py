@@ -121,6 +121,17 @@ def test_seed_spread_figure_has_a_panel_per_task_and_refuses_no_panels(tmp_path)
         plot_seed_spread({}, tmp_path / "empty.png", xlabel="x")
 
 
+def test_seed_spread_groups_get_distinct_markers_and_colours():
+    from fewt_policy.analysis.plots import SPREAD_MARKERS, group_styles
+
+    groups = [f"cpu {k}" for k in range(len(SPREAD_MARKERS))]
+    styles = group_styles(groups)
+    assert len({s["marker"] for s in styles.values()}) == len(groups)
+    assert len({s["color"] for s in styles.values()}) == len(groups)
+    with pytest.raises(ValueError, match="distinct markers"):
+        group_styles(groups + ["one more"])
+
+
 def test_cli_flops_writes_tables(tmp_path, capsys):
     from fewt_policy.cli import main
 
