@@ -252,7 +252,8 @@ def group_styles(groups: Sequence[str]) -> dict[str, dict[str, str]]:
         ValueError: more groups than there are distinct markers.
     """
     if len(groups) > len(SPREAD_MARKERS):
-        raise ValueError(f"at most {len(SPREAD_MARKERS)} groups get distinct markers; got {len(groups)}: {list(groups)}")
+        raise ValueError(f"at most {len(SPREAD_MARKERS)} groups get distinct markers; "
+                         f"got {len(groups)}: {list(groups)}")
     return {g: {"marker": SPREAD_MARKERS[k], "color": f"C{k}"} for k, g in enumerate(groups)}
 
 
