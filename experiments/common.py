@@ -17,7 +17,7 @@ logger = logging.getLogger(__name__)
 
 __all__ = ["ROOT", "commit_result", "cpu_kind", "cpu_model", "data_seeds", "demos_of_run", "evaluation_record",
            "git_commit", "recipe_inference", "rollout_records", "run_study_command", "step_seconds", "study_cli",
-           "table", "write_json"]
+           "run_data_folder", "table", "write_json"]
 
 
 def git_commit() -> str:
@@ -113,6 +113,13 @@ def trained_batch(ckpt: dict) -> int:
     return ckpt["train_config"].get("batch_size") or setup["batch_size"]
 
 
+def run_data_folder(data_root: str | Path, task: str, demos: int, run: int, image_size: tuple[int, int],
+                    cameras: tuple[str, ...] = ("top",)) -> Path:
+    """Where :func:`demos_of_run` records training run ``run``'s demonstrations; the name says what it holds."""
+    cams = "" if tuple(cameras) == ("top",) else "_" + "+".join(cameras)
+    return Path(data_root) / f"{task}_{image_size[0]}x{image_size[1]}{cams}_{demos}_run{run}"
+
+
 def demos_of_run(data_root: str | Path, task: str, demos: int, run: int, image_size: tuple[int, int],
                  cameras: tuple[str, ...] = ("top",), workers: int = 1, progress: bool = True) -> Path:
     """Training run ``run``'s ``demos`` scripted demonstrations of ``task``, recorded (or completed)
@@ -120,8 +127,7 @@ def demos_of_run(data_root: str | Path, task: str, demos: int, run: int, image_s
     from sim_tasks.recording import RecordConfig, record
     from sim_tasks.seeds import demo_seeds
 
-    cams = "" if tuple(cameras) == ("top",) else "_" + "+".join(cameras)
-    data = Path(data_root) / f"{task}_{image_size[0]}x{image_size[1]}{cams}_{demos}_run{run}"
+    data = run_data_folder(data_root, task, demos, run, image_size, cameras)
     record(RecordConfig(task=task, episodes=demos, out=str(data), cameras=tuple(cameras), image_size=image_size,
                         workers=workers, seed=demo_seeds(run).start, progress=progress))
     return data

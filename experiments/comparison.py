@@ -24,8 +24,10 @@ Each rollout keeps its seed, last stage and success, so any two runs pair by see
 digest (and any overridden count): a changed recipe is a new study. A rerun skips what is there,
 resumes an interrupted training run from its last checkpoint and an interrupted evaluation from
 its rollout log. Seeds run in order, the three presets of a seed together, so that a study cut
-short still holds complete paired triples. ``report`` rebuilds the tables and figure from the
-JSON files alone (:mod:`experiments.comparison_report`).
+short still holds complete paired triples. Each finished run also keeps a LayerCAM of its final
+weights on one frame of its own demonstrations (``cams/<preset>_seed<k>.npz`` beside the JSON files,
+committed with them), so the report can draw every run's map without the checkpoints. ``report``
+rebuilds the tables and figures from the committed files alone (:mod:`experiments.comparison_report`).
 """
 
 from __future__ import annotations
@@ -38,13 +40,16 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 
+from fewt_io.atomic import atomic_write
 from fewt_policy import PRESETS as ALL_PRESETS
 from fewt_policy import RECIPES, make_config
 from fewt_policy.evaluate import EvalConfig, evaluate
 from fewt_policy.presets import PRIMARY
 from fewt_policy.train import TrainConfig, load_checkpoint, train
+from sim_tasks import list_episodes
 from sim_tasks.catalog import EPISODE_LEN
 from sim_tasks.seeds import DEV, TEST, demo_seeds
 
@@ -58,19 +63,23 @@ from .common import (
     evaluation_record,
     git_commit,
     recipe_inference,
+    run_data_folder,
     run_study_command,
     step_seconds,
     study_cli,
     trained_batch,
     write_json,
 )
-from .comparison_report import headline, plot_curves, report, write_block
+from .comparison_report import headline, plot_cams, plot_curves, report, write_block
 from .insertion import LEVERS, Lever
 
 logger = logging.getLogger(__name__)
 
 TASK = "transfer_cube"  # the published study's
 PRESETS = PRIMARY
+# Every run's LayerCAM is of its final weights on this frame of this episode of its own demonstrations: on
+# TransferCube the right gripper is at the cube then, where the policy must localise it.
+CAM_EPISODE, CAM_FRAME, CAM_METHOD = 3, 60, "layercam"
 
 
 @dataclass
@@ -161,11 +170,62 @@ def result_path(cfg: ComparisonConfig, preset: str, seed: int) -> Path:
     return Path(cfg.results) / cfg.study() / f"{preset}_seed{seed}.json"
 
 
+def cam_path(cfg: ComparisonConfig, preset: str, seed: int) -> Path:
+    return Path(cfg.results) / cfg.study() / "cams" / f"{preset}_seed{seed}.npz"
+
+
+def _data_args(cfg: ComparisonConfig, seed: int) -> tuple:
+    size = tuple(make_config("act", "cpu").image_size)
+    return cfg.data_root, cfg.task, cfg.demos, seed, size, cfg.lever.cameras if cfg.lever else ("top",)
+
+
 def ensure_data(cfg: ComparisonConfig, seed: int) -> Path:
     """Training run ``seed``'s demonstrations, recorded from its own block of training seeds."""
-    size = tuple(make_config("act", "cpu").image_size)
-    cameras = cfg.lever.cameras if cfg.lever else ("top",)
-    return demos_of_run(cfg.data_root, cfg.task, cfg.demos, seed, size, cameras, cfg.workers, cfg.progress)
+    return demos_of_run(*_data_args(cfg, seed), cfg.workers, cfg.progress)
+
+
+def write_cam(cfg: ComparisonConfig, preset: str, seed: int) -> Path | None:
+    """LayerCAM of a finished run's final weights, written to :func:`cam_path`; ``None`` when its checkpoint
+    or demonstrations are not on this machine.
+
+    The map is of the L2 norm of the first predicted action at the backbone's layer4, on the ``top``
+    camera at frame ``CAM_FRAME`` of episode ``CAM_EPISODE`` of the run's own demonstrations (its last
+    episode when it has fewer). The file holds the camera image ``(H, W, 3)`` (uint8), the map ``(H, W)``
+    (float16, in [0, 1]) and what they are of (``meta``, JSON).
+    """
+    from fewt_policy.analysis.gradcam import episode_observation, gradcam_maps
+    from fewt_policy.train import load_policy
+
+    ckpt = Path(cfg.runs) / cfg.study() / f"{preset}_seed{seed}" / "last.safetensors"
+    data = run_data_folder(*_data_args(cfg, seed))
+    if not ckpt.exists() or not data.is_dir():
+        return None
+    episodes = list_episodes(data)
+    episode = episodes[min(CAM_EPISODE, len(episodes) - 1)]
+    policy = load_policy(str(ckpt))
+    obs = episode_observation(episode, policy.config, CAM_FRAME)
+    camera = policy.config.cameras.index("top")
+    heat = gradcam_maps(policy, obs, camera, method=CAM_METHOD)
+    image = (obs["images"][0, camera].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+    meta = {"preset": preset, "seed": seed, "study": cfg.study(), "checkpoint": "last",
+            "step": int(load_checkpoint(ckpt)["step"]), "episode": Path(episode).name, "frame": CAM_FRAME,
+            "camera": "top", "method": CAM_METHOD, "target": "first_action", "layer": "backbone.layer4"}
+    return atomic_write(cam_path(cfg, preset, seed),
+                        lambda tmp: np.savez_compressed(tmp, image=image, heat=heat.astype(np.float16),
+                                                        meta=json.dumps(meta)), suffix=".npz")
+
+
+def _commit(cfg: ComparisonConfig, paths: list[Path], message: str) -> None:
+    """``--commit``: commit a study's new files; the published study's with the doc blocks rebuilt from them."""
+    study = cfg.study()
+    if (ROOT / ComparisonConfig().results / study).resolve() == (Path(cfg.results) / study).resolve():
+        # The published study: its blocks in README.md and docs/results.md are rebuilt from the JSON
+        # files and committed with them (tests/experiments/test_published_numbers.py holds them equal).
+        write_report(Path(cfg.results) / study, len(ComparisonConfig().seeds))
+        docs = ROOT / "docs"
+        paths = [*paths, ROOT / "README.md", docs / "results.md", docs / "figures" / f"comparison_{study}.png",
+                 docs / "figures" / f"comparison_{study}_layercam.png"]
+    commit_result(paths, message, Path(cfg.runs) / ".commit.lock")
 
 
 def run_one(cfg: ComparisonConfig, preset: str, seed: int) -> dict:
@@ -216,18 +276,12 @@ def run_one(cfg: ComparisonConfig, preset: str, seed: int) -> dict:
     }
     out = result_path(cfg, preset, seed)
     write_json(out, result)
+    cam = write_cam(cfg, preset, seed)
     if cfg.commit:
-        paths = [out]
-        if out.parent.resolve() == (ROOT / ComparisonConfig().results / study).resolve():
-            # The published study: its blocks in README.md and docs/results.md are rebuilt from the JSON
-            # files and committed with them (tests/experiments/test_published_numbers.py holds them equal).
-            write_report(out.parent, len(ComparisonConfig().seeds))
-            docs = ROOT / "docs"
-            paths += [ROOT / "README.md", docs / "results.md", docs / "figures" / f"comparison_{study}.png"]
-        commit_result(paths, f"comparison {study}: {preset} seed {seed} {result['test']['successes']}/"
-                      f"{result['test']['episodes']} on test seeds ({result['cpu']}, "
-                      f"{'bf16' if result['bf16'] else 'fp32'}, {(result['train_seconds'] or 0) / 60:.0f} min)",
-                      Path(cfg.runs) / ".commit.lock")
+        _commit(cfg, [out, *([cam] if cam else [])],
+                f"comparison {study}: {preset} seed {seed} {result['test']['successes']}/"
+                f"{result['test']['episodes']} on test seeds ({result['cpu']}, "
+                f"{'bf16' if result['bf16'] else 'fp32'}, {(result['train_seconds'] or 0) / 60:.0f} min)")
     logger.info("%s seed %d: %d/%d on test seeds", preset, seed, result["test"]["successes"],
                 result["test"]["episodes"])
     return result
@@ -240,6 +294,11 @@ def run(cfg: ComparisonConfig) -> list[dict]:
         for preset in cfg.presets:
             if result_path(cfg, preset, seed).exists():
                 logger.info("%s seed %d: finished before, skipped", preset, seed)
+                if not cam_path(cfg, preset, seed).exists() and (cam := write_cam(cfg, preset, seed)):
+                    # a run that finished before the study kept its LayerCAM, with its checkpoint still here
+                    logger.info("%s seed %d: LayerCAM written", preset, seed)
+                    if cfg.commit:
+                        _commit(cfg, [cam], f"comparison {cfg.study()}: LayerCAM of {preset} seed {seed}")
                 continue
             done.append(run_one(cfg, preset, seed))
     return done
@@ -251,6 +310,15 @@ def load_results(results: Path) -> list[dict]:
     return sorted(rows, key=lambda r: (r["preset"], r["seed"]))
 
 
+def load_cams(results: Path) -> list[dict]:
+    """Every run's LayerCAM in one study folder (:func:`write_cam`): its ``meta`` with ``image`` and ``heat`` added."""
+    cams = []
+    for path in sorted((Path(results) / "cams").glob("*_seed*.npz")):
+        with np.load(path) as f:
+            cams.append({**json.loads(str(f["meta"])), "image": f["image"], "heat": f["heat"].astype(np.float32)})
+    return cams
+
+
 def doc_blocks(folder: Path, planned_seeds: int) -> list[tuple[Path, str, str]]:
     """What the study writes into the docs, from its JSON files alone: ``(file, block name, content)``."""
     rows = load_results(folder)
@@ -258,6 +326,9 @@ def doc_blocks(folder: Path, planned_seeds: int) -> list[tuple[Path, str, str]]:
     if rows:
         text += (f"\n\n![success against step on development seeds, mean over training seeds]"
                  f"(figures/comparison_{folder.name}.png)")
+    if load_cams(folder):
+        text += (f"\n\n![LayerCAM of each finished run's final weights, one row per training seed]"
+                 f"(figures/comparison_{folder.name}_layercam.png)")
     return [(ROOT / "docs" / "results.md", "comparison-report", text),
             (ROOT / "README.md", "comparison-headline", headline(rows, planned_seeds))]
 
@@ -268,6 +339,9 @@ def write_report(folder: Path, planned_seeds: int) -> str:
     rows = load_results(folder)
     if rows:
         plot_curves(rows, ROOT / "docs" / "figures" / f"comparison_{folder.name}.png")
+    cams = load_cams(folder)
+    if cams:
+        plot_cams(cams, rows, ROOT / "docs" / "figures" / f"comparison_{folder.name}_layercam.png")
     blocks = doc_blocks(folder, planned_seeds)
     for path, block, content in blocks:
         write_block(path, block, content)

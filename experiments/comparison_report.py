@@ -20,10 +20,11 @@ from fewt_policy.analysis.plots import plot_success_vs_step
 from .common import table
 
 BASELINE = "act"
+PRESET_ORDER = ("act", "fe_ema_act", "fewt")  # the figure's columns
 THRESHOLD = 0.8  # the "time to 80%" of the development curve
 
-__all__ = ["curve_summary", "effects", "headline", "main_table", "replace_block", "report", "time_to_threshold",
-           "write_block"]
+__all__ = ["curve_summary", "effects", "headline", "main_table", "plot_cams", "replace_block", "report",
+           "time_to_threshold", "write_block"]
 
 
 def _pct(k: int, n: int) -> str:
@@ -153,6 +154,30 @@ def plot_curves(rows: list[dict], out: str | Path) -> Path:
                                 threshold=THRESHOLD,
                                 title=f"TransferCube, cpu recipe: mean over seeds, 95% t band "
                                       f"({'/'.join(map(str, n_dev))} dev rollouts per point)")
+
+
+def plot_cams(cams: list[dict], rows: list[dict], out: str | Path) -> Path:
+    """Every run's LayerCAM (``experiments.comparison.load_cams``): a row per training seed (its own frame),
+    a column per preset, each panel titled with the run's test successes from ``rows``."""
+    from fewt_policy.analysis.gradcam import cam_grid
+
+    presets = [p for p in PRESET_ORDER if any(c["preset"] == p for c in cams)]
+    presets += sorted({c["preset"] for c in cams} - set(presets))
+    tests = {(r["preset"], r["seed"]): r["test"] for r in rows}
+    grid = []
+    for seed in sorted({c["seed"] for c in cams}):
+        of_seed = {c["preset"]: c for c in cams if c["seed"] == seed}
+        first = next(iter(of_seed.values()))
+        heats = []
+        for preset in presets:
+            test = tests.get((preset, seed))
+            name = preset + (f" ({test['successes']}/{test['episodes']})" if test else "")
+            heats.append((name, of_seed[preset]["heat"] if preset in of_seed else None))
+        grid.append((f"seed {seed}", first["image"], heats))
+    c = cams[0]
+    return cam_grid(grid, out, method=c["method"],
+                    title=f"LayerCAM of the first action's L2 norm at backbone layer4, final weights; frame "
+                          f"{c['frame']} of each seed's own {c['episode']} (test successes in brackets)")
 
 
 def report(rows: list[dict]) -> str:

@@ -7,7 +7,7 @@ Subcommands:
     video   Write an mp4 or gif of a recorded episode.
     eval    Roll out a checkpoint in a sim task and report per-stage success rates.
     flops   Table I: parameters and FLOPs per preset, with deltas against act.
-    gradcam Grad-CAM panel of one or two checkpoints on a recorded frame (Fig. 3).
+    gradcam Grad-CAM panel of checkpoints side by side on a recorded frame (Fig. 3).
     plots   Alpha over training (Fig. 6), training curves, success-rate distributions (Fig. 8).
     quickstart  Record, train ACT and FEWT, evaluate both and write a report (``make demo``).
     export  Export a checkpoint's inference graph to ONNX and check it with onnxruntime.
@@ -251,8 +251,7 @@ def _cmd_flops(args: argparse.Namespace) -> int:
 
 
 def _cmd_gradcam(args: argparse.Namespace) -> int:
-    from .analysis.gradcam import GradCamConfig, gradcam_panel
-    from .dataset import EpisodeDataset
+    from .analysis.gradcam import GradCamConfig, episode_observation, gradcam_panel
     from .train import load_policy
 
     run = _config(GradCamConfig, args)
@@ -260,10 +259,7 @@ def _cmd_gradcam(args: argparse.Namespace) -> int:
     cfg = policies[0].config
     if run.camera not in cfg.cameras:
         raise UsageError(f"--camera {run.camera!r} is not one of the policy's cameras {cfg.cameras}")
-    sample = EpisodeDataset([run.episode], cfg)[(0, run.frame)]
-    obs = {"qpos": sample["qpos"][None], "images": sample["images"][None]}
-    if cfg.use_imu:
-        obs["imu"] = sample["imu"][None]
+    obs = episode_observation(run.episode, cfg, run.frame)
     names = run.names or [c.split("/")[-2] if "/" in c else c for c in run.ckpt]
     out = gradcam_panel(list(zip(names, policies)), obs, run.out, cfg.cameras.index(run.camera), run.target,
                         method=run.method)

@@ -19,7 +19,8 @@ from ..constants import IMAGES
 from ..modeling_fewt import FEWTPolicy, InferenceGraph
 from .plots import _save, subplots
 
-__all__ = ["GradCamConfig", "PolicyCAM", "cam_panel", "gradcam_maps", "gradcam_panel", "default_target_layer"]
+__all__ = ["GradCamConfig", "PolicyCAM", "cam_grid", "cam_panel", "default_target_layer", "episode_observation",
+           "gradcam_maps", "gradcam_panel"]
 
 CAM_METHODS = ("gradcam", "layercam", "hirescam")
 
@@ -29,7 +30,7 @@ class GradCamConfig:
     """What ``fewt gradcam`` explains.
 
     Args:
-        ckpt: One or two checkpoints (e.g. ACT and FEWT).
+        ckpt: The checkpoints, one panel each (e.g. ACT and FEWT).
         episode: An episode_*.hdf5 whose frame is explained.
         names: A panel title per checkpoint (default: each checkpoint's run folder).
         frame: Time step of the episode to explain.
@@ -146,26 +147,64 @@ def cam_panel(frame: np.ndarray, heats: Sequence[tuple[str, np.ndarray]], out: s
         frame: the camera frame ``(H, W, 3)``, floats in [0, 1] or uint8.
         heats: ``(name, map)`` pairs, each map ``(H, W)`` in [0, 1].
     """
+    return cam_grid([(None, frame, heats)], out, target, title, method)
 
+
+def cam_grid(rows: Sequence[tuple[str | None, np.ndarray, Sequence[tuple[str, np.ndarray | None]]]],
+             out: str | os.PathLike, target: str | int = "first_action", title: str | None = None,
+             method: str = "gradcam") -> Path:
+    """Maps already computed, one row per frame: the frame, then each map over it. Writes a PNG.
+
+    Args:
+        rows: ``(label, frame, heats)`` per row: ``label`` prefixes the row's panel titles (``None``: no
+            prefix), ``frame`` is ``(H, W, 3)`` (floats in [0, 1] or uint8) and ``heats`` are ``(name, map)``
+            pairs, each map ``(H, W)`` in [0, 1], or ``None`` for a map that is missing (an empty panel).
+            Every row has the same number of maps.
+    """
     _cam_class(method)  # an unknown method fails before anything is drawn
-    for name, heat in heats:
-        if heat.shape != frame.shape[:2]:
-            raise ValueError(f"{name}'s map is {heat.shape}; expected the frame's {frame.shape[:2]}")
-    fig, axes = subplots(1, len(heats) + 1, figsize=(4.2 * (len(heats) + 1), 3.6), squeeze=False)
-    axes = axes[0]
-    axes[0].imshow(frame)
-    axes[0].set_title("camera frame")
-    for ax, (name, heat) in zip(axes[1:], heats):
-        ax.imshow(frame)
-        im = ax.imshow(heat, cmap="jet", alpha=0.45, vmin=0, vmax=1)
-        ax.set_title(f"{name}: {_METHODS[method][1]}" + ("\n(no positive evidence)" if heat.max() <= 0 else ""))
-    for ax in axes:
+    if not rows:
+        raise ValueError("cam_grid needs at least one row")
+    widths = {len(heats) for _, _, heats in rows}
+    if len(widths) != 1:
+        raise ValueError(f"every row needs the same number of maps; got {sorted(widths)}")
+    for label, frame, heats in rows:
+        for name, heat in heats:
+            if heat is not None and heat.shape != frame.shape[:2]:
+                raise ValueError(f"{label or ''} {name}'s map is {heat.shape}; expected the frame's "
+                                 f"{frame.shape[:2]}".lstrip())
+    cols = widths.pop() + 1
+    fig, axes = subplots(len(rows), cols, figsize=(4.2 * cols, 3.6 * len(rows)), squeeze=False)
+    im = None
+    for row_axes, (label, frame, heats) in zip(axes, rows):
+        prefix = f"{label}, " if label else ""
+        row_axes[0].imshow(frame)
+        row_axes[0].set_title(f"{prefix}camera frame")
+        for ax, (name, heat) in zip(row_axes[1:], heats):
+            if heat is None:
+                ax.set_title(f"{prefix}{name}: no map")
+                ax.set_facecolor("0.9")
+                continue
+            ax.imshow(frame)
+            im = ax.imshow(heat, cmap="jet", alpha=0.45, vmin=0, vmax=1)
+            ax.set_title(f"{prefix}{name}: {_METHODS[method][1]}"
+                         + ("\n(no positive evidence)" if heat.max() <= 0 else ""))
+    for ax in axes.flat:
         ax.set_xticks([])
         ax.set_yticks([])
-    cbar = fig.colorbar(im, ax=list(axes), fraction=0.025, pad=0.02)
-    cbar.set_label("relevance (normalised)")
+    if im is not None:
+        cbar = fig.colorbar(im, ax=list(axes.flat), fraction=0.025, pad=0.02)
+        cbar.set_label("relevance (normalised)")
     what = "first predicted action (L2 norm)" if target == "first_action" else f"joint {target} of the first action"
     fig.suptitle(title or f"{method} of the {what}, backbone layer4")
     return _save(fig, out)
 
 
+def episode_observation(episode: str | os.PathLike, config, frame: int = 0) -> dict[str, torch.Tensor]:
+    """The policy's observation (batch of one) at time step ``frame`` of a recorded episode."""
+    from ..dataset import EpisodeDataset
+
+    sample = EpisodeDataset([str(episode)], config)[(0, frame)]
+    obs = {"qpos": sample["qpos"][None], "images": sample["images"][None]}
+    if config.use_imu:
+        obs["imu"] = sample["imu"][None]
+    return obs

@@ -4,10 +4,19 @@ rerun that skips, and the report's numbers recomputed from the per-rollout recor
 import json
 import math
 
+import numpy as np
 import pytest
 
 from experiments import comparison
-from experiments.comparison_report import effects, headline, main_table, replace_block, report, time_to_threshold
+from experiments.comparison_report import (
+    effects,
+    headline,
+    main_table,
+    plot_cams,
+    replace_block,
+    report,
+    time_to_threshold,
+)
 from fewt_policy import stats
 from sim_tasks.seeds import DEV, TEST, TRAIN, demo_seeds
 
@@ -38,6 +47,11 @@ def test_tiny_study_records_every_rollout_and_skips_on_rerun(tmp_path):
         assert [ro["seed"] for ro in rollouts] == TEST.first(1) and saved["test"]["seed_range"] == "test"
         assert saved["test"]["successes"] == sum(ro["success"] for ro in rollouts)
         assert saved["cpu"] and saved["bf16"] in (True, False) and saved["step"] == 2
+    # the run's LayerCAM, on a frame of its own demonstrations (2 of them: the last, episode 1)
+    (cam,) = comparison.load_cams(comparison.result_path(cfg, "act", 2).parent)
+    assert (cam["preset"], cam["seed"], cam["step"], cam["episode"]) == ("act", 2, 2, "episode_1.hdf5")
+    assert cam["image"].dtype == np.uint8 and cam["image"].shape == (*cam["heat"].shape, 3)
+    assert cam["image"].std() > 10 and cam["heat"].min() >= 0 and cam["heat"].max() <= 1
     mtimes = {p: p.stat().st_mtime_ns for p in (tmp_path / "results").rglob("*.json")}
     assert comparison.run(cfg) == []
     assert {p: p.stat().st_mtime_ns for p in (tmp_path / "results").rglob("*.json")} == mtimes
@@ -108,6 +122,24 @@ def test_report_recomputes_from_the_rollouts():
     assert line.startswith("Training runs finished, of 5 per preset: act 2, fewt 2.") and "`fewt` 15/20, 75%" in line
     assert "fewt − act: +20 points" in line and "AVX2 only, fp32" in line
     assert headline([], 5) == "no run has finished yet."
+
+
+def test_the_layercam_figure_has_a_row_per_seed_and_marks_a_missing_map(tmp_path):
+    from PIL import Image
+
+    rng = np.random.default_rng(0)
+
+    def cam(preset, seed):
+        return {"preset": preset, "seed": seed, "method": "layercam", "frame": 60, "episode": "episode_3.hdf5",
+                "image": rng.integers(0, 256, (12, 16, 3), dtype=np.uint8), "heat": rng.random((12, 16))}
+
+    # seed 3's fewt has no map (its checkpoint was on another machine); fe_ema_act has none at all
+    cams = [cam("fewt", 2), cam("act", 3), cam("act", 2)]
+    rows = [_row("act", 2, [True, False]), _row("fewt", 2, [True, True])]
+    out = plot_cams(cams, rows, tmp_path / "cams.png")
+    titles = [p["title"] for p in json.loads(Image.open(out).info["Description"])]
+    assert titles == ["seed 2, camera frame", "seed 2, act (1/2): LayerCAM", "seed 2, fewt (2/2): LayerCAM",
+                      "seed 3, camera frame", "seed 3, act: LayerCAM", "seed 3, fewt: no map"]
 
 
 def test_one_training_seed_is_never_a_verdict():
