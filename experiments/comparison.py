@@ -188,10 +188,11 @@ def write_cam(cfg: ComparisonConfig, preset: str, seed: int) -> Path | None:
     """LayerCAM of a finished run's final weights, written to :func:`cam_path`; ``None`` when its checkpoint
     or demonstrations are not on this machine.
 
-    The map is of the L2 norm of the first predicted action at the backbone's layer4, on the ``top``
-    camera at frame ``CAM_FRAME`` of episode ``CAM_EPISODE`` of the run's own demonstrations (its last
-    episode when it has fewer). The file holds the camera image ``(H, W, 3)`` (uint8), the map ``(H, W)``
-    (float16, in [0, 1]) and what they are of (``meta``, JSON).
+    The map is of the L2 norm of the first predicted action at the backbone's layer4, on the policy's
+    first camera (``top``, or a lever's ``top_zoom``) at frame ``CAM_FRAME`` of episode ``CAM_EPISODE``
+    of the run's own demonstrations (its last episode when it has fewer). The file holds the camera
+    image ``(H, W, 3)`` (uint8), the map ``(H, W)`` (float16, in [0, 1]) and what they are of
+    (``meta``, JSON).
     """
     from fewt_policy.analysis.gradcam import episode_observation, gradcam_maps
     from fewt_policy.train import load_policy
@@ -204,12 +205,12 @@ def write_cam(cfg: ComparisonConfig, preset: str, seed: int) -> Path | None:
     episode = episodes[min(CAM_EPISODE, len(episodes) - 1)]
     policy = load_policy(str(ckpt))
     obs = episode_observation(episode, policy.config, CAM_FRAME)
-    camera = policy.config.cameras.index("top")
-    heat = gradcam_maps(policy, obs, camera, method=CAM_METHOD)
-    image = (obs["images"][0, camera].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+    heat = gradcam_maps(policy, obs, 0, method=CAM_METHOD)
+    image = (obs["images"][0, 0].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
     meta = {"preset": preset, "seed": seed, "study": cfg.study(), "checkpoint": "last",
             "step": int(load_checkpoint(ckpt)["step"]), "episode": Path(episode).name, "frame": CAM_FRAME,
-            "camera": "top", "method": CAM_METHOD, "target": "first_action", "layer": "backbone.layer4"}
+            "camera": policy.config.cameras[0], "method": CAM_METHOD, "target": "first_action",
+            "layer": "backbone.layer4"}
     return atomic_write(cam_path(cfg, preset, seed),
                         lambda tmp: np.savez_compressed(tmp, image=image, heat=heat.astype(np.float16),
                                                         meta=json.dumps(meta)), suffix=".npz")

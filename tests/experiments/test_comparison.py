@@ -69,6 +69,8 @@ def test_the_protocol_runs_on_insertion_with_a_lever(tmp_path):
     (r,) = comparison.run(cfg)
     assert r["task"] == "insertion" and r["lever"] == lever.definition()
     assert r["policy_config"]["cameras"] == ["top", "right_wrist"]
+    (cam,) = comparison.load_cams(comparison.result_path(cfg, "act", 2).parent)
+    assert cam["camera"] == "top" and cam["heat"].shape == cam["image"].shape[:2]
     from sim_tasks.tasks import make_task
 
     assert r["test"]["stage_names"] == list(make_task("insertion").stage_names)
