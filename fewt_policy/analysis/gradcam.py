@@ -180,9 +180,9 @@ def cam_grid(rows: Sequence[tuple[str | None, np.ndarray, Sequence[tuple[str, np
         row_axes[0].imshow(frame)
         row_axes[0].set_title(f"{prefix}camera frame")
         for ax, (name, heat) in zip(row_axes[1:], heats):
-            if heat is None:
+            if heat is None:  # an empty panel of the frame's shape, so the rows stay aligned
+                ax.imshow(np.full(frame.shape[:2], 0.9), cmap="gray", vmin=0, vmax=1)
                 ax.set_title(f"{prefix}{name}: no map")
-                ax.set_facecolor("0.9")
                 continue
             ax.imshow(frame)
             im = ax.imshow(heat, cmap="jet", alpha=0.45, vmin=0, vmax=1)
