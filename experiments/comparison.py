@@ -46,6 +46,7 @@ import torch
 from fewt_io.atomic import atomic_write
 from fewt_policy import PRESETS as ALL_PRESETS
 from fewt_policy import RECIPES, make_config
+from fewt_policy.checkpoint import peek_checkpoint
 from fewt_policy.evaluate import EvalConfig, evaluate
 from fewt_policy.presets import PRIMARY
 from fewt_policy.train import TrainConfig, load_checkpoint, train
@@ -208,7 +209,7 @@ def write_cam(cfg: ComparisonConfig, preset: str, seed: int) -> Path | None:
     heat = gradcam_maps(policy, obs, 0, method=CAM_METHOD)
     image = (obs["images"][0, 0].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
     meta = {"preset": preset, "seed": seed, "study": cfg.study(), "checkpoint": "last",
-            "step": int(load_checkpoint(ckpt)["step"]), "episode": Path(episode).name, "frame": CAM_FRAME,
+            "step": int(peek_checkpoint(ckpt)["step"]), "episode": Path(episode).name, "frame": CAM_FRAME,
             "camera": policy.config.cameras[0], "method": CAM_METHOD, "target": "first_action",
             "layer": "backbone.layer4"}
     return atomic_write(cam_path(cfg, preset, seed),
@@ -311,10 +312,15 @@ def load_results(results: Path) -> list[dict]:
     return sorted(rows, key=lambda r: (r["preset"], r["seed"]))
 
 
+def cam_files(results: Path) -> list[Path]:
+    """The LayerCAM files (:func:`write_cam`) of one study folder, sorted by name."""
+    return sorted((Path(results) / "cams").glob("*_seed*.npz"))
+
+
 def load_cams(results: Path) -> list[dict]:
     """Every run's LayerCAM in one study folder (:func:`write_cam`): its ``meta`` with ``image`` and ``heat`` added."""
     cams = []
-    for path in sorted((Path(results) / "cams").glob("*_seed*.npz")):
+    for path in cam_files(results):
         with np.load(path) as f:
             cams.append({**json.loads(str(f["meta"])), "image": f["image"], "heat": f["heat"].astype(np.float32)})
     return cams
@@ -327,7 +333,7 @@ def doc_blocks(folder: Path, planned_seeds: int) -> list[tuple[Path, str, str]]:
     if rows:
         text += (f"\n\n![success against step on development seeds, mean over training seeds]"
                  f"(figures/comparison_{folder.name}.png)")
-    if load_cams(folder):
+    if cam_files(folder):
         text += (f"\n\n![LayerCAM of each finished run's final weights, one row per training seed]"
                  f"(figures/comparison_{folder.name}_layercam.png)")
     return [(ROOT / "docs" / "results.md", "comparison-report", text),
