@@ -13,16 +13,12 @@ TEST_WORKERS ?= 2
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 
-# --no-compile: pip would byte-compile all ~19,000 modules of what it installs, most of which nothing here
-# imports; Python compiles the imported ones at their first import instead (docs/benchmarks/log.md).
-PIP_INSTALL := $(BIN)/pip install --quiet --no-compile
-
 $(STAMP): $(BIN)/python pyproject.toml integrations/lerobot_policy_fewt/pyproject.toml
-	$(PIP_INSTALL) --upgrade pip
-	$(PIP_INSTALL) torch==2.14.1 torchvision==0.29.1
-	$(PIP_INSTALL) -e ".[dev]"
-	$(PIP_INSTALL) --no-deps lerobot==0.4.4  # its torch pin excludes ours: pyproject's lerobot extra
-	$(PIP_INSTALL) --no-deps -e integrations/lerobot_policy_fewt
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet torch==2.14.1 torchvision==0.29.1
+	$(BIN)/pip install --quiet -e ".[dev]"
+	$(BIN)/pip install --quiet --no-deps lerobot==0.4.4  # its torch pin excludes ours: pyproject's lerobot extra
+	$(BIN)/pip install --quiet --no-deps -e integrations/lerobot_policy_fewt
 	touch $(STAMP)
 
 demo: $(STAMP)
