@@ -257,10 +257,13 @@ def test_the_recipe_uses_bf16_only_where_the_cpu_computes_it_natively(tiny_data,
 
 @pytest.mark.slow
 def test_torch_compile_training_matches_eager_and_checkpoints_load(tiny_data, tmp_path):
-    # No randomness inside the model (compiled code draws random numbers from its own generator).
+    # No randomness inside the model (compiled code draws random numbers from its own generator). No
+    # validation: in no-grad mode the model compiles a second time, about a third of the test's
+    # 98 kernels, which a clean machine builds with g++ one by one (CI's cache is cold).
     exact = dict(TINY, dropout=0.0, use_vae=False)
-    train(tiny_train_config(tiny_data, tmp_path / "eager", steps=2, overrides=exact))
-    train(tiny_train_config(tiny_data, tmp_path / "compiled", steps=2, compile=True, overrides=exact))
+    run = dict(steps=2, overrides=exact, val_fraction=0.0)
+    train(tiny_train_config(tiny_data, tmp_path / "eager", **run))
+    train(tiny_train_config(tiny_data, tmp_path / "compiled", compile=True, **run))
     eager, compiled = losses(tmp_path / "eager"), losses(tmp_path / "compiled")
     np.testing.assert_allclose([v for _, v in compiled], [v for _, v in eager], rtol=1e-4)
     assert isinstance(load_policy(tmp_path / "compiled" / "last.safetensors"), torch.nn.Module)
