@@ -7,6 +7,10 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     # `make test` runs two pytest-xdist workers on the two cores: one thread each, for torch and for the
     # command-line tools the tests start, so that the workers do not oversubscribe the cores.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    # Inductor compiles in-process, not in its pool of compile workers: the two test workers already keep
+    # both cores busy, and each process that compiles would start a pool whose workers import torch
+    # (the compile tests took 140 s of CPU with this against 203 s without, on one process).
+    os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", "1")
 
 import torch  # noqa: E402  (after OMP_NUM_THREADS)
 
