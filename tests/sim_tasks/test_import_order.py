@@ -64,6 +64,7 @@ def test_import_order_is_safe(order):
         pytest.importorskip("lerobot")
     script = textwrap.dedent(ORDERS[order]) + "\nprint('ORDER-OK')\n"
     env = dict(os.environ, MUJOCO_GL="egl")
+    env.pop("TORCHINDUCTOR_COMPILE_THREADS", None)  # the compile as a user's process runs it: in inductor's pool
     res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, env=env)
     assert res.returncode == 0 and "ORDER-OK" in res.stdout, (res.returncode, res.stderr[-3000:])
 
