@@ -1,8 +1,7 @@
 """ONNX export: onnxruntime runs the deployable graph and matches PyTorch (issue 13, part 4)."""
 
+import hashlib
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -45,6 +44,11 @@ def test_onnxruntime_matches_torch(tmp_path, preset, scale, overrides, resnet18_
     ckpt = save_checkpoint(tmp_path / "p.safetensors", policy, step=0)
     result = export(ExportConfig(ckpt=str(ckpt), out=str(tmp_path / "p.onnx")))
     assert result["max_abs_diff"] <= 1e-4
+    # What the file says of itself (`fewt export` is this function: test_cli_output runs the command).
+    meta = {p.key: p.value for p in onnx.load(result["path"]).metadata_props}
+    assert json.loads(meta["fewt_config"])["name"] == preset
+    assert meta["fewt_checkpoint_sha256"] == hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    assert not list(tmp_path.glob(".*tmp*"))  # the atomic write left nothing behind
     # An independent batch size through the dynamic axis, against the policy's own robot-facing API.
     session = ort.InferenceSession(result["path"], providers=["CPUExecutionProvider"])
     inputs = example_inputs(policy, batch=3, seed=7)
@@ -56,23 +60,6 @@ def test_onnxruntime_matches_torch(tmp_path, preset, scale, overrides, resnet18_
     assert got.shape == (3, policy.config.chunk_size, policy.config.action_dim)
     np.testing.assert_allclose(got, expected, atol=1e-4, rtol=0)
     assert np.abs(expected).max() > 1e-2  # not a vacuous comparison of zeros
-
-
-def test_metadata_and_cli(tmp_path):
-    policy = _policy("fewt", "cpu")
-    ckpt = save_checkpoint(tmp_path / "p.safetensors", policy, step=0)
-    out = tmp_path / "policy.onnx"
-    res = subprocess.run([sys.executable, "-m", "fewt_policy.cli", "export", "--ckpt", str(ckpt), "--out", str(out)],
-                         capture_output=True, text=True, timeout=600)
-    assert res.returncode == 0, res.stderr[-2000:]
-    assert "max |diff|" in res.stdout
-    model = onnx.load(str(out))
-    meta = {p.key: p.value for p in model.metadata_props}
-    assert json.loads(meta["fewt_config"])["name"] == "fewt"
-    import hashlib
-
-    assert meta["fewt_checkpoint_sha256"] == hashlib.sha256(ckpt.read_bytes()).hexdigest()
-    assert not list(tmp_path.glob(".*tmp*"))  # the atomic write left nothing behind
 
 
 def test_raw_graph_is_the_normalised_graph_in_environment_units():
