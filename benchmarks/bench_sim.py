@@ -31,8 +31,12 @@ def ours(steps: int) -> list[list[str]]:
 
     rows = []
     for size in [(480, 640), (120, 160)]:
-        for cams in [(), ("top",), ("top", "left_wrist", "right_wrist")]:
+        three = ("top", "left_wrist", "right_wrist")
+        for cams, samples in [((), None), (("top",), None), (("top",), 0), (three, None)]:
             env = make_env("transfer_cube", cameras=cams, image_size=size)
+            scene_samples = int(env.model.vis.quality.offsamples)  # gym-aloha's scene.xml: 4
+            if samples is not None:  # before the first frame creates the renderer's offscreen buffer
+                env.model.vis.quality.offsamples = samples
             hold = None
 
             def act(obs, env=env):
@@ -42,7 +46,8 @@ def ours(steps: int) -> list[list[str]]:
 
             sps = _steps_per_second(env, steps, act)
             env.close()
-            rows.append([f"sim_tasks TransferCube-v0, {len(cams)} camera(s)", f"{size[0]}x{size[1]}",
+            aa = "" if samples is None else f", offsamples {samples} (the scene's: {scene_samples})"
+            rows.append([f"sim_tasks TransferCube-v0, {len(cams)} camera(s){aa}", f"{size[0]}x{size[1]}",
                          f"{sps:.1f}", f"{1e3 / sps:.1f}"])
     return rows
 
