@@ -258,7 +258,7 @@ def test_the_recipe_uses_bf16_only_where_the_cpu_computes_it_natively(tiny_data,
 @pytest.mark.slow
 def test_torch_compile_training_matches_eager_and_checkpoints_load(tiny_data, tmp_path):
     # No randomness inside the model (compiled code draws random numbers from its own generator). No
-    # validation: in no-grad mode the model compiles a second time, about a third of the test's
+    # validation: in no-grad mode the model compiles a second time, 26 of the test's
     # 98 kernels, which a clean machine builds with g++ one by one (CI's cache is cold).
     exact = dict(TINY, dropout=0.0, use_vae=False)
     run = dict(steps=2, overrides=exact, val_fraction=0.0)
