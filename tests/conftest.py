@@ -9,7 +9,7 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     # Inductor compiles in-process, not in its pool of compile workers: the two test workers already keep
     # both cores busy, and each process that compiles would start a pool whose workers import torch
-    # (the compile tests took 140 s of CPU with this against 203 s without, on one process).
+    # (the compile tests took 140 s of CPU with this against 203 s without, one process; docs/benchmarks/log.md).
     os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", "1")
 
 import torch  # noqa: E402  (after OMP_NUM_THREADS)
