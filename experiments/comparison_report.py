@@ -89,7 +89,7 @@ def effects(rows: list[dict], baseline: str = BASELINE) -> tuple[str, list[dict]
         found.append({"preset": preset, "seeds": seeds, "bootstrap": boot, "t": t, "mcnemar": p_mcnemar,
                       "fisher": p_fisher, "discordant": (a_only, b_only), "per_seed": diffs, "seeds_needed": need})
         t_text = f"{100 * t.estimate:+.1f} ({100 * t.low:+.1f} to {100 * t.high:+.1f})" if t else "-"
-        verdict = _verdict(boot, len(seeds), need)
+        verdict = _verdict(boot, t, len(seeds), need)
         lines.append([f"{preset} − {baseline}", str(len(seeds)),
                       f"{100 * boot.estimate:+.1f} ({100 * boot.low:+.1f} to {100 * boot.high:+.1f})", t_text,
                       ", ".join(f"{100 * d:+.0f}" for d in diffs), f"{p_mcnemar:.3g} ({a_only} vs {b_only})",
@@ -208,21 +208,29 @@ def headline(rows: list[dict], planned_seeds: int) -> str:
     found = effects(rows)[1]
     for e in found:
         b = e["bootstrap"]
-        verdict = _verdict(b, len(e["seeds"]))
+        verdict = _verdict(b, e["t"], len(e["seeds"]), e["seeds_needed"])
         text += (f" {e['preset']} − act: {100 * b.estimate:+.0f} points (paired bootstrap 95%: "
                  f"{100 * b.low:+.0f} to {100 * b.high:+.0f}, {len(e['seeds'])} seed{'s' * (len(e['seeds']) != 1)}), "
                  f"{verdict}.")
     return text
 
 
-def _verdict(boot, n_seeds: int, seeds_needed: int | None = None) -> str:
-    """Whether an effect is resolved. One training seed is never a verdict: its interval holds the
-    rollouts' noise only, not the spread between training runs, which the study exists to measure."""
+def _verdict(boot, t_seeds, n_seeds: int, seeds_needed: int | None = None) -> str:
+    """Whether an effect is resolved: both the paired bootstrap and the t interval over seeds exclude 0.
+
+    One training seed is never a verdict: its interval holds the rollouts' noise only, not the spread
+    between training runs, which the study exists to measure. At a handful of seeds the bootstrap's
+    resampling of the seeds under-covers (n seeds have only C(2n-1, n) distinct resamples, 10 at
+    n = 3, and no small-sample widening), so the t interval over the per-seed differences must agree.
+    """
     if n_seeds < 2:
         return "not judged: one training seed (its interval is rollout noise only)"
-    if boot.resolved:
+    need = f"; ~{seeds_needed} seeds for 80% power" if seeds_needed else ""
+    if boot.resolved and t_seeds is not None and t_seeds.resolved and (boot.low > 0) == (t_seeds.low > 0):
         return "resolved"
-    return "not resolved" + (f"; ~{seeds_needed} seeds for 80% power" if seeds_needed else "")
+    if boot.resolved:
+        return "not resolved: the bootstrap excludes 0, the t interval over seeds does not" + need
+    return "not resolved" + need
 
 
 def replace_block(text: str, name: str, content: str) -> str:

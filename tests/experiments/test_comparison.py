@@ -154,6 +154,26 @@ def test_one_training_seed_is_never_a_verdict():
     assert "not judged: one training seed" in headline(rows, 5)
 
 
+def test_a_verdict_needs_the_t_interval_over_seeds_to_agree_with_the_bootstrap():
+    # Three seeds, fewt ahead on each (+50, +5 and +45 points, fewt succeeding wherever act does):
+    # resampling three seeds keeps every draw above 0, but three differences this far apart hold 0
+    # in the t interval (4.3 standard errors wide at 2 degrees of freedom).
+    def outcomes(k):
+        return [True] * k + [False] * (20 - k)
+
+    pairs = {1: (5, 15), 2: (10, 11), 3: (5, 14)}
+    rows = [_row(p, s, outcomes(k)) for s, ks in pairs.items() for p, k in zip(("act", "fewt"), ks)]
+    text, (e,) = effects(rows)
+    assert e["bootstrap"].resolved and not e["t"].resolved
+    assert "not resolved: the bootstrap excludes 0, the t interval over seeds does not" in text
+    assert "| resolved |" not in text and "the t interval over seeds does not" in headline(rows, 5)
+    # the same differences, close together, resolve under both
+    rows = [_row(p, s, outcomes(k)) for s, ks in {1: (5, 14), 2: (6, 14), 3: (5, 13)}.items()
+            for p, k in zip(("act", "fewt"), ks)]
+    text, (e,) = effects(rows)
+    assert e["bootstrap"].resolved and e["t"].resolved and "| resolved |" in text
+
+
 def test_replace_block_needs_exactly_one_block():
     assert replace_block("a <!-- x -->old<!-- /x --> b", "x", "new") == "a <!-- x -->\nnew\n<!-- /x --> b"
     with pytest.raises(ValueError, match="expected one"):
