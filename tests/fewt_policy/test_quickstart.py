@@ -2,6 +2,7 @@
 
 import json
 import logging
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -54,10 +55,14 @@ def test_micro_quickstart_report_and_resume(tmp_path, caplog):
     assert len(stage_lines) == 2 + 2 * len(cfg.presets), stage_lines
     assert all(line.endswith("done before, skipped") for line in stage_lines), stage_lines
     assert {f: f.stat().st_mtime_ns for f in out.rglob("*") if f.is_file()} == written
-    (out / "stages" / "eval_fewt.json").unlink()
+    # a stage whose record is gone runs again, and only it (the report here: the rollouts would cost most
+    # of this test's time again)
     (out / "stages" / "report.json").unlink()
     again = quickstart(cfg)
-    assert again["eval_fewt"]["path"].endswith("eval_fewt.json")
+    assert again["report"]["figures"] == res["report"]["figures"]
+    rewritten = {f.relative_to(out) for f in out.rglob("*") if f.is_file() and f.stat().st_mtime_ns != written.get(f)}
+    assert {Path("stages/report.json"), Path("report.md"), Path("report.html")} <= rewritten
+    assert all(f.name.startswith("report.") or f.parts[0] == "figures" for f in rewritten), rewritten
 
 
 def test_plan_fits_the_budget_and_trains_act_only_at_full_length():
