@@ -15,9 +15,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 logger = logging.getLogger(__name__)
 
-__all__ = ["ROOT", "commit_result", "cpu_kind", "cpu_model", "data_seeds", "demos_of_run", "evaluation_record",
-           "git_commit", "recipe_inference", "rollout_records", "run_study_command", "step_seconds", "study_cli",
-           "run_data_folder", "table", "write_json"]
+__all__ = ["ROOT", "commit_result", "cpu_kind", "cpu_model", "data_digest", "data_seeds", "demos_of_run",
+           "evaluation_record", "git_commit", "recipe_inference", "rollout_records", "run_study_command",
+           "step_seconds", "study_cli", "run_data_folder", "table", "write_json"]
 
 
 def git_commit() -> str:
@@ -145,6 +145,34 @@ def data_seeds(data: Path) -> list[int]:
         with h5py.File(path, "r") as f:
             seeds.append(int(f.attrs["seed"]))
     return seeds
+
+
+def data_digest(data: Path) -> dict[str, str]:
+    """SHA-256 digests of the recorded episodes, in episode order: ``trajectories`` over every step's
+    qpos and action, ``images`` over the camera frames.
+
+    The presets of one training seed must train on the same demonstrations for the pairing to hold,
+    and a run's demonstrations are recorded again on each machine that trains it. The trajectories
+    come from the scripted policy and MuJoCo's physics; the images also from the software renderer,
+    which compiles for the CPU at hand, so the two are kept apart: equal trajectories with other
+    images say the renderer differed, not the scenes.
+    """
+    import hashlib
+
+    import numpy as np
+
+    from fewt_io.episodes import read_episode
+    from sim_tasks import list_episodes
+
+    trajectories, images = hashlib.sha256(), hashlib.sha256()
+    for path in list_episodes(data):
+        ep = read_episode(path)
+        for key in ("qpos", "action"):
+            trajectories.update(np.ascontiguousarray(ep[key], dtype=np.float64).tobytes())
+        for camera in sorted(ep["images"]):
+            images.update(camera.encode())
+            images.update(np.ascontiguousarray(ep["images"][camera]).tobytes())
+    return {"trajectories": trajectories.hexdigest(), "images": images.hexdigest()}
 
 
 def rollout_records(result: dict) -> list[dict]:

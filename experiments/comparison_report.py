@@ -180,13 +180,45 @@ def plot_cams(cams: list[dict], rows: list[dict], out: str | Path) -> Path:
                           f"{c['frame']} of each seed's own {c['episode']} (test successes in brackets)")
 
 
+def demonstrations_check(rows: list[dict]) -> str:
+    """Whether the presets of each training seed trained on the same demonstrations.
+
+    A seed's demonstrations are recorded again on every machine that trains one of its runs, so the
+    pairing rests on recording being repeatable there. Each run keeps digests of its demonstrations
+    (``data_digest``: the trajectories, and the rendered images apart); runs from before that are
+    named as unchecked. Returns one line per training seed."""
+    lines = []
+    for seed in sorted({r["seed"] for r in rows}):
+        runs = sorted((r for r in rows if r["seed"] == seed), key=lambda r: r["preset"])
+        kept = [r for r in runs if r.get("data_digest")]
+        unchecked = ", ".join(r["preset"] for r in runs if not r.get("data_digest"))
+        if len(kept) < 2:
+            line = f"seed {seed}: not checked (digests kept by {len(kept)} of its {len(runs)} runs)"
+        else:
+            same = {part: len({r["data_digest"][part] for r in kept}) == 1 for part in ("trajectories", "images")}
+            names = ", ".join(r["preset"] for r in kept)
+            if all(same.values()):
+                line = f"seed {seed}: {names} trained on identical demonstrations"
+            elif same["trajectories"]:
+                line = (f"seed {seed}: {names} trained on the same trajectories; the rendered images differ "
+                        "(the software renderer compiles for each CPU)")
+            else:
+                line = f"seed {seed}: **{names} trained on different trajectories**: the pairing does not hold"
+            if unchecked:
+                line += f"; {unchecked} not checked (no digest kept)"
+        lines.append(f"- {line}")
+    return "\n".join(lines)
+
+
 def report(rows: list[dict]) -> str:
     """The markdown report."""
     if not rows:
         return "(no finished runs)"
     parts = ["#### Test seeds: success per preset", main_table(rows), "",
              "#### Effects against ACT (paired by training seed and rollout seed)", effects(rows)[0], "",
-             f"#### Time to {100 * THRESHOLD:.0f}% on development seeds", threshold_table(rows)]
+             f"#### Time to {100 * THRESHOLD:.0f}% on development seeds", threshold_table(rows), "",
+             "#### The same demonstrations for every preset of a seed (digests kept with each run)",
+             demonstrations_check(rows)]
     return "\n".join(parts)
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from experiments import comparison
+from experiments.common import data_digest
 from experiments.comparison_report import (
     effects,
     headline,
@@ -47,6 +48,7 @@ def test_tiny_study_records_every_rollout_and_skips_on_rerun(tmp_path):
         assert [ro["seed"] for ro in rollouts] == TEST.first(1) and saved["test"]["seed_range"] == "test"
         assert saved["test"]["successes"] == sum(ro["success"] for ro in rollouts)
         assert saved["cpu"] and saved["bf16"] in (True, False) and saved["step"] == 2
+        assert saved["data_digest"] == data_digest(comparison.run_data_folder(*comparison._data_args(cfg, 2)))
     # the run's LayerCAM, on a frame of its own demonstrations (2 of them: the last, episode 1)
     (cam,) = comparison.load_cams(comparison.result_path(cfg, "act", 2).parent)
     assert (cam["preset"], cam["seed"], cam["step"], cam["episode"]) == ("act", 2, 2, "episode_1.hdf5")
@@ -191,3 +193,43 @@ def test_the_localisation_studys_defaults_are_valid_and_its_seeds_disjoint():
     test = range(TEST_FRAMES_START, TEST_FRAMES_START + cfg.test_frames)
     assert test.start in TEST and test[-1] in TEST and TEST.start + 100 <= TEST_FRAMES_START  # past the rollouts
     assert cfg.blocks[0] == "none" and len(cfg.blocks) == 8
+
+
+def test_the_data_digest_tells_changed_trajectories_from_changed_images(tmp_path):
+    import shutil
+
+    import h5py
+
+    from tests.fewt_policy.episodes import write_episodes
+
+    data = write_episodes(tmp_path / "a", n=2, length=8, size=(16, 16))
+    before = data_digest(data)
+    shutil.copytree(data, tmp_path / "copy")
+    assert data_digest(tmp_path / "copy") == before  # a copy of the same demonstrations, as on another machine
+    with h5py.File(tmp_path / "copy" / "episode_1.hdf5", "r+") as f:
+        f["observations/images/top"][3, 0, 0, 0] += 1  # one pixel: the renderer differed
+    changed = data_digest(tmp_path / "copy")
+    assert changed["trajectories"] == before["trajectories"] and changed["images"] != before["images"]
+    with h5py.File(tmp_path / "copy" / "episode_0.hdf5", "r+") as f:
+        f["action"][5, 2] += 1e-6  # one joint target, barely: the scene differed
+    assert data_digest(tmp_path / "copy")["trajectories"] != before["trajectories"]
+    assert data_digest(write_episodes(tmp_path / "b", n=2, length=8, size=(16, 16), seed=1)) != before
+
+
+def test_the_report_says_which_seeds_trained_on_the_same_demonstrations():
+    from experiments.comparison_report import demonstrations_check
+
+    def row(preset, seed, trajectories=None, images="i"):
+        digest = {"trajectories": trajectories, "images": images} if trajectories else None
+        return {**_row(preset, seed, [True]), "data_digest": digest}
+
+    rows = [row("act", 1), row("fewt", 1),  # from before the digests: unchecked
+            row("act", 2, "t"), row("fewt", 2, "t"), row("fe_ema_act", 2),
+            row("act", 3, "t"), row("fewt", 3, "t", images="other"),
+            row("act", 4, "t"), row("fewt", 4, "u")]
+    lines = demonstrations_check(rows).splitlines()
+    assert lines[0] == "- seed 1: not checked (digests kept by 0 of its 2 runs)"
+    assert lines[1] == ("- seed 2: act, fewt trained on identical demonstrations; "
+                        "fe_ema_act not checked (no digest kept)")
+    assert "seed 3: act, fewt trained on the same trajectories; the rendered images differ" in lines[2]
+    assert "seed 4: **act, fewt trained on different trajectories**: the pairing does not hold" in lines[3]
