@@ -192,7 +192,9 @@ def demonstrations_check(rows: list[dict]) -> str:
         runs = sorted((r for r in rows if r["seed"] == seed), key=lambda r: r["preset"])
         kept = [r for r in runs if r.get("data_digest")]
         unchecked = ", ".join(r["preset"] for r in runs if not r.get("data_digest"))
-        if len(kept) < 2:
+        if len(runs) == 1:
+            line = f"seed {seed}: one run so far ({runs[0]['preset']}), nothing to compare"
+        elif len(kept) < 2:
             line = f"seed {seed}: not checked (digests kept by {len(kept)} of its {len(runs)} runs)"
         else:
             same = {part: len({r["data_digest"][part] for r in kept}) == 1 for part in ("trajectories", "images")}

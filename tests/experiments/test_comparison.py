@@ -226,10 +226,11 @@ def test_the_report_says_which_seeds_trained_on_the_same_demonstrations():
     rows = [row("act", 1), row("fewt", 1),  # from before the digests: unchecked
             row("act", 2, "t"), row("fewt", 2, "t"), row("fe_ema_act", 2),
             row("act", 3, "t"), row("fewt", 3, "t", images="other"),
-            row("act", 4, "t"), row("fewt", 4, "u")]
+            row("act", 4, "t"), row("fewt", 4, "u"), row("act", 5, "t")]
     lines = demonstrations_check(rows).splitlines()
     assert lines[0] == "- seed 1: not checked (digests kept by 0 of its 2 runs)"
     assert lines[1] == ("- seed 2: act, fewt trained on identical demonstrations; "
                         "fe_ema_act not checked (no digest kept)")
     assert "seed 3: act, fewt trained on the same trajectories; the rendered images differ" in lines[2]
     assert "seed 4: **act, fewt trained on different trajectories**: the pairing does not hold" in lines[3]
+    assert lines[4] == "- seed 5: one run so far (act), nothing to compare"
