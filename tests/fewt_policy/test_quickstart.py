@@ -55,8 +55,8 @@ def test_micro_quickstart_report_and_resume(tmp_path, caplog):
     assert len(stage_lines) == 2 + 2 * len(cfg.presets), stage_lines
     assert all(line.endswith("done before, skipped") for line in stage_lines), stage_lines
     assert {f: f.stat().st_mtime_ns for f in out.rglob("*") if f.is_file()} == written
-    # a stage whose record is gone runs again, and only it (the report here: the rollouts would cost most
-    # of this test's time again)
+    # a stage whose record is gone runs again, and only it (the report here: an evaluation's stage would
+    # roll out again)
     (out / "stages" / "report.json").unlink()
     again = quickstart(cfg)
     assert again["report"]["figures"] == res["report"]["figures"]
