@@ -86,10 +86,12 @@ def effects(rows: list[dict], baseline: str = BASELINE) -> tuple[str, list[dict]
         t = stats.seed_t_interval(base, other) if len(seeds) >= 2 else None
         sd = statistics.stdev(diffs) if len(diffs) >= 2 else float("nan")
         need = stats.seeds_needed(sd, boot.estimate) if not math.isnan(sd) else None
+        detectable = stats.detectable_effect(sd, len(diffs)) if not math.isnan(sd) else None
         found.append({"preset": preset, "seeds": seeds, "bootstrap": boot, "t": t, "mcnemar": p_mcnemar,
-                      "fisher": p_fisher, "discordant": (a_only, b_only), "per_seed": diffs, "seeds_needed": need})
+                      "fisher": p_fisher, "discordant": (a_only, b_only), "per_seed": diffs, "seeds_needed": need,
+                      "detectable": detectable})
         t_text = f"{100 * t.estimate:+.1f} ({100 * t.low:+.1f} to {100 * t.high:+.1f})" if t else "-"
-        verdict = _verdict(boot, t, len(seeds), need)
+        verdict = _verdict(boot, t, len(seeds), need, detectable)
         lines.append([f"{preset} − {baseline}", str(len(seeds)),
                       f"{100 * boot.estimate:+.1f} ({100 * boot.low:+.1f} to {100 * boot.high:+.1f})", t_text,
                       ", ".join(f"{100 * d:+.0f}" for d in diffs), f"{p_mcnemar:.3g} ({a_only} vs {b_only})",
@@ -242,24 +244,27 @@ def headline(rows: list[dict], planned_seeds: int) -> str:
     found = effects(rows)[1]
     for e in found:
         b = e["bootstrap"]
-        verdict = _verdict(b, e["t"], len(e["seeds"]), e["seeds_needed"])
+        verdict = _verdict(b, e["t"], len(e["seeds"]), e["seeds_needed"], e["detectable"])
         text += (f" {e['preset']} − act: {100 * b.estimate:+.0f} points (paired bootstrap 95%: "
                  f"{100 * b.low:+.0f} to {100 * b.high:+.0f}, {len(e['seeds'])} seed{'s' * (len(e['seeds']) != 1)}), "
                  f"{verdict}.")
     return text
 
 
-def _verdict(boot, t_seeds, n_seeds: int, seeds_needed: int | None = None) -> str:
+def _verdict(boot, t_seeds, n_seeds: int, seeds_needed: int | None = None, detectable: float | None = None) -> str:
     """Whether an effect is resolved: both the paired bootstrap and the t interval over seeds exclude 0.
 
     One training seed is never a verdict: its interval holds the rollouts' noise only, not the spread
     between training runs, which the study exists to measure. At a handful of seeds the bootstrap's
     resampling of the seeds under-covers (n seeds have only C(2n-1, n) distinct resamples, 10 at
     n = 3, and no small-sample widening), so the t interval over the per-seed differences must agree.
+    An unresolved effect gets its power: the effect the ``n_seeds`` would detect (``detectable``, a
+    fraction) and the seeds the observed effect would need (``seeds_needed``).
     """
     if n_seeds < 2:
         return "not judged: one training seed (its interval is rollout noise only)"
-    need = f"; ~{seeds_needed} seeds for 80% power" if seeds_needed else ""
+    need = f"; {n_seeds} seeds detect ±{100 * detectable:.0f} points at 80% power" if detectable is not None else ""
+    need += f"; ~{seeds_needed} seeds for this effect" if seeds_needed else ""
     if boot.resolved and t_seeds is not None and t_seeds.resolved and (boot.low > 0) == (t_seeds.low > 0):
         return "resolved"
     if boot.resolved:

@@ -10,7 +10,9 @@ pair, and runs that share a training seed (the same demonstrations) pair too.
 - :func:`paired_bootstrap`: a two-level bootstrap of the difference in pooled success rate,
   resampling training seeds and then rollout seeds, each paired between the two recipes;
 - :func:`seed_t_interval`: the t interval of the per-seed differences (the seeds as the unit);
-- :func:`seeds_needed`: how many training seeds would resolve an effect of a given size.
+- :func:`t_power`, :func:`seeds_needed`, :func:`detectable_effect`: the power of the t test over
+  training seeds, the seeds an effect of a given size needs, and the smallest effect a given number
+  of seeds resolves.
 
 Outcomes are given as ``{training_seed: {rollout_seed: success}}``.
 """
@@ -23,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Effect", "binomial_test", "fisher_exact", "mcnemar_exact", "paired_bootstrap", "seed_t_interval",
-           "seeds_needed", "wilson_interval"]
+__all__ = ["Effect", "binomial_test", "detectable_effect", "fisher_exact", "mcnemar_exact", "paired_bootstrap",
+           "seed_t_interval", "seeds_needed", "t_power", "wilson_interval"]
 
 Outcomes = Mapping[int, Mapping[int, bool]]
 
@@ -145,9 +147,29 @@ def per_seed_differences(a: Outcomes, b: Outcomes) -> dict[int, float]:
     return {s: float(d) for s, d in zip(seeds, xb.mean(axis=1) - xa.mean(axis=1))}
 
 
+def t_power(effect: float, sd: float, n_seeds: int, alpha: float = 0.05) -> float:
+    """Power of the two-sided one-sample t test at ``alpha`` on ``n_seeds`` per-seed differences with
+    standard deviation ``sd``, when their mean is ``effect`` (the noncentral t distribution). The t test
+    over seeds is the one a verdict needs (:func:`seed_t_interval`), so its power, not the normal
+    approximation's, says what a handful of seeds can resolve."""
+    from scipy.stats import nct
+    from scipy.stats import t as student_t  # optional: the analysis extra
+
+    if sd < 0:
+        raise ValueError(f"sd must be >= 0; got {sd!r}")
+    if not isinstance(n_seeds, (int, np.integer)) or n_seeds < 2:
+        raise ValueError(f"n_seeds must be an int >= 2; got {n_seeds!r}")
+    if sd == 0:
+        return 1.0 if effect != 0 else alpha
+    df = n_seeds - 1
+    crit = student_t.ppf(1 - alpha / 2, df)
+    nc = abs(effect) * math.sqrt(n_seeds) / sd
+    return float(nct.sf(crit, df, nc) + nct.cdf(-crit, df, nc))
+
+
 def seeds_needed(sd: float, effect: float, power: float = 0.8, alpha: float = 0.05) -> int | None:
-    """Training seeds for a two-sided test at ``alpha`` to detect ``effect`` with ``power``, given the
-    standard deviation ``sd`` of the per-seed differences (normal approximation, rounded up).
+    """The fewest training seeds (at least 2) whose t test over seeds (:func:`t_power`) detects
+    ``effect`` with ``power``, given the standard deviation ``sd`` of the per-seed differences.
     ``None`` when the effect is 0 (no number of seeds resolves it)."""
     from scipy.stats import norm  # optional: the analysis extra
 
@@ -155,8 +177,29 @@ def seeds_needed(sd: float, effect: float, power: float = 0.8, alpha: float = 0.
         raise ValueError(f"sd must be >= 0; got {sd!r}")
     if effect == 0:
         return None
-    z = norm.ppf(1 - alpha / 2) + norm.ppf(power)
-    return max(2, math.ceil((z * sd / abs(effect)) ** 2))
+    # the normal approximation is a little low; the t test's power settles it from there
+    n = max(2, math.ceil(((norm.ppf(1 - alpha / 2) + norm.ppf(power)) * sd / abs(effect)) ** 2))
+    while t_power(effect, sd, n, alpha) < power:
+        n += 1
+    while n > 2 and t_power(effect, sd, n - 1, alpha) >= power:
+        n -= 1
+    return n
+
+
+def detectable_effect(sd: float, n_seeds: int, power: float = 0.8, alpha: float = 0.05) -> float:
+    """The smallest effect (in the units of ``sd``) that the t test over ``n_seeds`` per-seed
+    differences with standard deviation ``sd`` detects with ``power`` (:func:`t_power`): the inverse
+    of :func:`seeds_needed`. It says what a study that did not resolve its effect could have
+    resolved, which is more use than the seeds a near-zero effect would need."""
+    from scipy.optimize import brentq  # optional: the analysis extra
+
+    t_power(0.0, sd, n_seeds, alpha)  # checks sd and n_seeds
+    if sd == 0:
+        return 0.0
+    high = sd
+    while t_power(high, sd, n_seeds, alpha) < power:
+        high *= 2
+    return float(brentq(lambda d: t_power(d, sd, n_seeds, alpha) - power, 0.0, high, xtol=1e-10 * sd))
 
 
 def _check_counts(k: int, n: int) -> None:

@@ -169,6 +169,10 @@ def test_a_verdict_needs_the_t_interval_over_seeds_to_agree_with_the_bootstrap()
     assert e["bootstrap"].resolved and not e["t"].resolved
     assert "not resolved: the bootstrap excludes 0, the t interval over seeds does not" in text
     assert "| resolved |" not in text and "the t interval over seeds does not" in headline(rows, 5)
+    # its power is the t test's over seeds (stats.t_power, held to the power tables in test_stats):
+    # at 3 seeds with the differences' sd of 0.2466 only +-81 points are detected 80% of the time, and
+    # the observed +33 points need 7 seeds
+    assert "3 seeds detect ±81 points at 80% power; ~7 seeds for this effect" in text
     # the same differences, close together, resolve under both
     rows = [_row(p, s, outcomes(k)) for s, ks in {1: (5, 14), 2: (6, 14), 3: (5, 13)}.items()
             for p, k in zip(("act", "fewt"), ks)]

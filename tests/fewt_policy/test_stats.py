@@ -93,9 +93,34 @@ def test_only_shared_seeds_are_compared():
         stats.seed_t_interval(a, b)
 
 
-def test_seeds_needed_closed_form():
-    # n = ((z_0.975 + z_0.8) * sd / effect)^2 = (2.8016 * 1)^2 = 7.85 -> 8
-    assert stats.seeds_needed(0.1, 0.1) == 8
-    assert stats.seeds_needed(0.2, 0.1) == math.ceil((2.80158 * 2) ** 2)
+def test_t_power_matches_the_published_power_tables():
+    # G*Power / Cohen's tables for the two-sided one-sample (paired) t test at alpha 0.05:
+    # d = 1 with n = 10 has power 0.803; d = 0.5 with n = 34 has power 0.808.
+    assert stats.t_power(0.1, 0.1, 10) == pytest.approx(0.8031, abs=5e-4)
+    assert stats.t_power(-0.05, 0.1, 34) == pytest.approx(0.8078, abs=5e-4)
+    assert stats.t_power(0.0, 0.1, 5) == pytest.approx(0.05)  # no effect: the test's size
+    with pytest.raises(ValueError, match="n_seeds must be an int >= 2; got 1"):
+        stats.t_power(0.1, 0.1, 1)
+
+
+def test_seeds_needed_from_the_power_tables():
+    # the same tables: d = 1 needs 10 seeds (9 give 0.75), d = 0.5 needs 34
+    assert stats.seeds_needed(0.1, 0.1) == 10
+    assert stats.seeds_needed(0.2, -0.1) == 34
     assert stats.seeds_needed(0.1, 0.0) is None
-    assert stats.seeds_needed(0.05, -0.1) == 2
+    # even d = 10 needs 3: at 2 seeds the t test's critical value is 12.7 (1 degree of freedom)
+    assert stats.seeds_needed(0.01, 0.1) == 3
+
+
+def test_detectable_effect_is_the_inverse_of_seeds_needed():
+    # d = 1 is detectable at 80% with 10 seeds (power 0.803), so the detectable d is just below 1
+    assert 0.95 < stats.detectable_effect(0.1, 10) / 0.1 < 1.0
+    for sd, n in [(0.05, 3), (0.1, 5), (0.25, 12)]:
+        d = stats.detectable_effect(sd, n)
+        assert stats.t_power(d, sd, n) == pytest.approx(0.8, abs=1e-6)
+        assert stats.seeds_needed(sd, d * 1.001) == n  # just above the detectable effect: n seeds do
+        assert stats.seeds_needed(sd, d * 0.95) > n  # below it: they do not
+    with pytest.raises(ValueError, match="n_seeds must be an int >= 2; got 1"):
+        stats.detectable_effect(0.1, 1)
+    with pytest.raises(ValueError, match="sd must be >= 0"):
+        stats.detectable_effect(-0.1, 3)
