@@ -164,7 +164,9 @@ def t_power(effect: float, sd: float, n_seeds: int, alpha: float = 0.05) -> floa
     df = n_seeds - 1
     crit = student_t.ppf(1 - alpha / 2, df)
     nc = abs(effect) * math.sqrt(n_seeds) / sd
-    return float(nct.sf(crit, df, nc) + nct.cdf(-crit, df, nc))
+    # the lower tail P(T < -crit) as the upper tail at -nc: scipy's nct.cdf gives NaN far in that tail
+    # (for example at df = 1, nc = 8), where nct.sf stays finite
+    return float(nct.sf(crit, df, nc) + nct.sf(crit, df, -nc))
 
 
 def seeds_needed(sd: float, effect: float, power: float = 0.8, alpha: float = 0.05) -> int | None:

@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 
 from fewt_policy import stats
@@ -99,6 +100,11 @@ def test_t_power_matches_the_published_power_tables():
     assert stats.t_power(0.1, 0.1, 10) == pytest.approx(0.8031, abs=5e-4)
     assert stats.t_power(-0.05, 0.1, 34) == pytest.approx(0.8078, abs=5e-4)
     assert stats.t_power(0.0, 0.1, 5) == pytest.approx(0.05)  # no effect: the test's size
+    # finite everywhere, also where scipy's nct.cdf returns NaN (2 seeds, d = 8: noncentrality 11.3)
+    powers = [stats.t_power(d, 1.0, n) for n in (2, 3, 11) for d in np.linspace(0, 150, 301)]
+    assert np.isfinite(powers).all()
+    assert stats.t_power(0.8, 0.1, 2) == pytest.approx(0.6247, abs=1e-3)  # nct.sf there; the lower tail adds 6e-4
+    assert stats.detectable_effect(0.1414, 2) > 0  # the case that met the NaN
     with pytest.raises(ValueError, match="n_seeds must be an int >= 2; got 1"):
         stats.t_power(0.1, 0.1, 1)
 
