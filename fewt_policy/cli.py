@@ -324,6 +324,8 @@ def _add_train(sub) -> None:
              steps=dict(type=int, help="gradient steps (default: the recipe's)"),
              schedule_steps=dict(type=int, help="lay the lr schedule out over this many steps and stop after "
                                  "--steps of it (default: --steps)"),
+             max_train_seconds=dict(type=float, help="stop where the run's training seconds reach this, writing "
+                                    "last.safetensors there; the lr schedule is unchanged (default: no limit)"),
              out={}, seed=dict(type=int),
              batch_size=dict(type=int, help="per-process batch size (default: the policy config's)"),
              val_every=dict(type=int), save_every=dict(type=int),

@@ -21,8 +21,11 @@ The length of each training run is decided on the machine itself: after recordin
 duration is known by then), the run trains its first ``CALIBRATION_STEPS`` steps, all inside the
 learning-rate warm-up, whose schedule does not depend on the run's length; their time per step
 after the first ``CALIBRATION_START`` (which include the loader's start) sizes the rest to the
-budget that is left. The decision is written to
-``stages/steps_<preset>.json``, so a resumed run keeps its schedule.
+budget that is left. A rate measured that early runs fast (on an AVX-512 EPYC the whole run averaged
+22% more per step than steps 50-200), so the run also stops where its training time reaches its share
+of the budget (``TrainConfig.max_train_seconds``), whichever comes first; the schedule stays the
+recipe's either way. The decision is written to ``stages/steps_<preset>.json``, so a resumed run keeps
+its schedule and its deadline.
 """
 
 from __future__ import annotations
@@ -125,8 +128,8 @@ def plan(budget_minutes: float, presets: tuple[str, ...] | None = None) -> Quick
 
 
 def decide_steps(out: Path, preset: str, p: QuickstartPlan, budget_minutes: float, spent_s: float, presets_left: int,
-                 run) -> int:
-    """The steps of ``preset``'s run, decided once (``stages/steps_<preset>.json``) and kept on resume.
+                 run) -> dict[str, Any]:
+    """The length of ``preset``'s run, decided once (``stages/steps_<preset>.json``) and kept on resume.
 
     Args:
         out: The quickstart's directory.
@@ -137,26 +140,35 @@ def decide_steps(out: Path, preset: str, p: QuickstartPlan, budget_minutes: floa
         presets_left: Training runs still to do, this one included (they share what is left equally).
         run: ``run(steps)`` trains (or resumes) this preset's run to ``steps`` and returns its summary.
 
-    A plan at or below ``CALIBRATION_STEPS`` is kept as it is. Otherwise ``run(CALIBRATION_START)``
-    then ``run(CALIBRATION_STEPS)`` measure this machine's time per step between the two (the
-    warm-up's learning rate does not depend on the total; the first steps, slower while the loader
-    and the kernels start, are left out of the rate but not of the time spent), and the run gets
-    what the budget has left after the evaluations and the report, capped at the recipe's steps.
+    Returns:
+        ``{"steps": ..., "max_train_seconds": ...}``: the run trains to ``steps`` or until its training
+        seconds reach ``max_train_seconds`` (``None``: no deadline), whichever comes first.
+
+    A plan at or below ``CALIBRATION_STEPS`` is kept as it is, without a deadline. Otherwise
+    ``run(CALIBRATION_START)`` then ``run(CALIBRATION_STEPS)`` measure this machine's time per step
+    between the two (the warm-up's learning rate does not depend on the total; the first steps, slower
+    while the loader and the kernels start, are left out of the rate but not of the time spent), and the
+    run gets what the budget has left after the evaluations and the report: as steps at that rate,
+    capped at the recipe's steps, and as its deadline.
     """
     path = out / "stages" / f"steps_{preset}.json"
     if path.exists():
-        return int(json.loads(path.read_text())["steps"])
-    steps, per_step = p.steps, None
+        saved = json.loads(path.read_text())
+        return {"steps": int(saved["steps"]), "max_train_seconds": saved.get("max_train_seconds")}
+    steps, per_step, deadline = p.steps, None, None
     if p.steps > CALIBRATION_STEPS:
         start, first = run(CALIBRATION_START), run(CALIBRATION_STEPS)
         per_step = (first["train_seconds"] - start["train_seconds"]) / (first["step"] - start["step"])
         left = (60.0 * budget_minutes - spent_s - len(p.presets) * p.eval_episodes * EVAL_S_PER_ROLLOUT - REPORT_S)
-        more = (left / presets_left - first["train_seconds"]) / per_step
-        steps = int(min(RECIPES[SCALE].steps, max(CALIBRATION_STEPS, CALIBRATION_STEPS + more)))
-        logger.info("%s: %.3f s per step measured over steps %d-%d; %.0f s left for %d run(s): %d steps", preset,
-                    per_step, CALIBRATION_START, CALIBRATION_STEPS, left, presets_left, steps)
-    _finish(out, f"steps_{preset}", {"steps": steps, "seconds_per_step": per_step, "planned": p.steps})
-    return steps
+        deadline = max(left / presets_left, first["train_seconds"])
+        steps = int(min(RECIPES[SCALE].steps, max(CALIBRATION_STEPS,
+                                                  CALIBRATION_STEPS + (deadline - first["train_seconds"]) / per_step)))
+        logger.info("%s: %.3f s per step measured over steps %d-%d; %.0f s left for %d run(s): %d steps, or fewer "
+                    "where the run's training reaches %.0f s", preset, per_step, CALIBRATION_START, CALIBRATION_STEPS,
+                    left, presets_left, steps, deadline)
+    _finish(out, f"steps_{preset}", {"steps": steps, "max_train_seconds": deadline, "seconds_per_step": per_step,
+                                     "planned": p.steps})
+    return {"steps": steps, "max_train_seconds": deadline}
 
 
 def _done(out: Path, stage: str) -> dict | None:
@@ -202,17 +214,18 @@ def quickstart(cfg: QuickstartConfig) -> dict[str, Any]:
     step = 2
     for i, preset in enumerate(p.presets):
         def do_train(preset: str = preset, i: int = i) -> dict:
-            def run(steps: int) -> dict:
+            def run(steps: int, max_train_seconds: float | None = None) -> dict:
                 every = max(1, steps // 5)
                 # the recipe's schedule, cut where the budget ends: its checkpoints there transfer more
                 # often than a cosine compressed into the budget (docs/results.md)
                 return train(TrainConfig(data=str(data), preset=preset, scale=SCALE, steps=steps,
-                                         schedule_steps=RECIPES[SCALE].steps, out=str(out / preset),
+                                         schedule_steps=RECIPES[SCALE].steps, max_train_seconds=max_train_seconds,
+                                         out=str(out / preset),
                                          seed=cfg.seed, val_every=every, save_every=every, resume=True,
                                          progress=cfg.progress))
 
             spent = sum(results[k]["seconds"] for k in ["record"] + [f"train_{q}" for q in p.presets[:i]])
-            return run(decide_steps(out, preset, p, cfg.budget_minutes, spent, len(p.presets) - i, run))
+            return run(**decide_steps(out, preset, p, cfg.budget_minutes, spent, len(p.presets) - i, run))
 
         results[f"train_{preset}"] = _stage(out, f"train_{preset}", do_train, step, total)
         step += 1

@@ -73,6 +73,11 @@ class TrainConfig:
         schedule_steps: Length the learning-rate schedule is laid out over (``None``: ``steps``).
             Training stops after ``steps`` of it, so ``steps=6000, schedule_steps=12000`` gives
             the 6k checkpoint of a 12k run (same samples, noise and learning rates).
+        max_train_seconds: Stop at the first step where the run's training seconds (over every process
+            of a resumed run, as ``train_seconds`` counts them) reach this (``None``: no limit), writing
+            ``last.safetensors`` there. The schedule stays laid out over ``schedule_steps``, so a run cut
+            by time is the same run's earlier checkpoint: a wall-clock budget that holds even where the
+            machine slows down after a rate was measured.
         out: Run directory (checkpoints, ``metrics.csv``, TensorBoard events, ``config.json``).
         seed: Seed of initialisation, sampling, dropout and the CVAE noise.
         batch_size: Per-process batch size (``None``: the policy config's).
@@ -112,6 +117,7 @@ class TrainConfig:
     scale: str = "auto"
     steps: int | None = None
     schedule_steps: int | None = None
+    max_train_seconds: float | None = None
     out: str = "runs/train"
     seed: int = 0
     batch_size: int | None = None
@@ -162,6 +168,11 @@ class TrainConfig:
         if not isinstance(self.schedule_steps, int) or self.schedule_steps < self.steps:
             raise ValueError(f"TrainConfig.schedule_steps must be an int >= steps ({self.steps}); "
                              f"got {self.schedule_steps!r}")
+        if self.max_train_seconds is not None and (isinstance(self.max_train_seconds, bool)
+                                                   or not isinstance(self.max_train_seconds, (int, float))
+                                                   or not self.max_train_seconds > 0):
+            raise ValueError("TrainConfig.max_train_seconds must be a positive number of seconds or None; "
+                             f"got {self.max_train_seconds!r}")
         if self.keep_every is not None and (not isinstance(self.keep_every, int) or self.keep_every <= 0):
             raise ValueError(f"TrainConfig.keep_every must be a positive int or None; got {self.keep_every!r}")
         if self.batch_size is not None and (not isinstance(self.batch_size, int) or self.batch_size <= 0):
@@ -681,6 +692,10 @@ class _Trainer:
 
     def _loop(self, loader: DataLoader, bar, stop: _StopOnSignal) -> None:
         """The steps; after each one, stop if any rank got SIGTERM or SIGINT (all ranks at the same step)."""
+        limit = self.cfg.max_train_seconds
+        if limit is not None and self.seconds_before >= limit:  # the same on every rank: read from the checkpoint
+            self.out_of_time = True
+            return
         batches = iter(loader)
         while True:
             try:
@@ -693,13 +708,15 @@ class _Trainer:
             bar.update(1)
             self._after_step(info, grad_norm)
             asked = stop.signum is not None
-            if self.world > 1:
-                flag = torch.tensor([float(asked)], device=self.device)
+            late = limit is not None and self.seconds(time.perf_counter()) >= limit
+            if self.world > 1:  # every rank stops at the same step, for whichever reason any rank has
+                flag = torch.tensor([float(asked), float(late)], device=self.device)
                 dist.all_reduce(flag, op=dist.ReduceOp.MAX)
-                asked = bool(flag.item())
+                asked, late = bool(flag[0].item()), bool(flag[1].item())
                 if asked and stop.signum is None:
                     stop.signum = signal.SIGTERM  # another rank was stopped: stop here too
-            if asked and self.step < self.cfg.steps:
+            if (asked or late) and self.step < self.cfg.steps:
+                self.out_of_time = late and not asked
                 return
 
     def _save_on_stop(self, signum: int) -> None:
@@ -713,8 +730,16 @@ class _Trainer:
                            "(TrainConfig.resume) to go on",
                            name, self.step, self.cfg.steps, self.last_path)
 
+    def _save_on_time_limit(self) -> None:
+        if self.rank == 0 and self.step > self.start_step:
+            save_checkpoint(self.last_path, self.policy, **self.resume_state())
+        logger.info("stopped at step %d of %d: the run's %.0f s of training reached max_train_seconds (%.0f); %s is "
+                    "written at that step", self.step, self.cfg.steps, self.seconds(time.perf_counter()),
+                    self.cfg.max_train_seconds, self.last_path)
+
     def run(self) -> dict[str, Any]:
         cfg = self.cfg
+        self.out_of_time = False
         loader = self._loader()
         self.log = _Logger(self.out, cfg.tensorboard, self.start_step) if self.rank == 0 else None
         self.params = [p for p in self.policy.parameters() if p.requires_grad]
@@ -739,6 +764,8 @@ class _Trainer:
             if stop.signum is not None:
                 self._save_on_stop(stop.signum)
                 stop.deliver()
+        if self.out_of_time:
+            self._save_on_time_limit()
         if self.val_set is None and self.rank == 0:  # no validation split: the last weights are the best we know
             save_checkpoint(self.best_path, self.policy, step=self.step, val_loss=None)
         if self.world > 1:
@@ -746,7 +773,7 @@ class _Trainer:
         return {"step": self.step, "best_val": self.best_val, "last": str(self.last_path), "best": str(self.best_path),
                 "train_seconds": self.seconds(now := time.perf_counter()), "train_segments": self.segments(now),
                 "train_episodes": len(self.train_files),
-                "val_episodes": len(self.val_files)}
+                "val_episodes": len(self.val_files), "stopped_by_time": self.out_of_time}
 
 
 def train(cfg: TrainConfig) -> dict[str, Any]:

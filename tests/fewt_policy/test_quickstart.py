@@ -118,17 +118,22 @@ def test_steps_are_measured_on_the_machine_once_and_kept_on_resume(tmp_path):
 
     p = QuickstartPlan(episodes=50, steps=6000, eval_episodes=20, presets=("fewt",))
     calls = []
-    steps = decide_steps(tmp_path, "fewt", p, 30, 300.0, 1, machine(0.5, calls))
+    length = decide_steps(tmp_path, "fewt", p, 30, 300.0, 1, machine(0.5, calls))
+    steps = length["steps"]
     assert calls == [CALIBRATION_START, CALIBRATION_STEPS]  # only the warm-up ran before the length was decided
     left = 1800 - 300 - 20 * EVAL_S_PER_ROLLOUT - REPORT_S
     # the steady rate (0.5 s) sizes what is left after the calibration's real time (startup included)
     assert steps == int(CALIBRATION_STEPS + (left - (5.0 + 0.5 * CALIBRATION_STEPS)) / 0.5)
     assert 5.0 + 0.5 * steps == pytest.approx(left, abs=0.5)  # the run ends when the budget says
-    # a resumed quickstart keeps its schedule, whatever this machine measures now
-    assert decide_steps(tmp_path, "fewt", p, 30, 0.0, 1, machine(0.1)) == steps
+    # and where the machine slows down after the calibration, the deadline ends it there instead
+    assert length["max_train_seconds"] == pytest.approx(left)
+    # a resumed quickstart keeps its schedule and deadline, whatever this machine measures now
+    assert decide_steps(tmp_path, "fewt", p, 30, 0.0, 1, machine(0.1)) == length
     # two runs still to train share what is left; the recipe's length caps a fast machine
     two = decide_steps(tmp_path / "two", "fewt", p, 30, 300.0, 2, machine(0.5))
-    assert 5.0 + 0.5 * two == pytest.approx(left / 2, abs=0.5)
-    assert decide_steps(tmp_path / "fast", "fewt", p, 600, 0.0, 1, machine(0.01)) == RECIPES["cpu"].steps
+    assert 5.0 + 0.5 * two["steps"] == pytest.approx(left / 2, abs=0.5)
+    assert two["max_train_seconds"] == pytest.approx(left / 2)
+    assert decide_steps(tmp_path / "fast", "fewt", p, 600, 0.0, 1, machine(0.01))["steps"] == RECIPES["cpu"].steps
     tiny = QuickstartPlan(episodes=2, steps=50, eval_episodes=2, presets=("fewt",))
-    assert decide_steps(tmp_path / "tiny", "fewt", tiny, 1, 0.0, 1, lambda s: pytest.fail("calibrated")) == 50
+    assert decide_steps(tmp_path / "tiny", "fewt", tiny, 1, 0.0, 1, lambda s: pytest.fail("calibrated")) == {
+        "steps": 50, "max_train_seconds": None}

@@ -164,6 +164,27 @@ def test_a_run_stopped_early_in_a_longer_schedule_is_that_runs_checkpoint(tiny_d
         tiny_train_config(tiny_data, tmp_path, schedule_steps=3)
 
 
+def test_a_run_cut_by_its_time_limit_is_that_runs_checkpoint_and_stays_cut_on_resume(tiny_data, tmp_path):
+    # the quickstart's deadline: any positive limit is reached by the first step, so the run stops at step 1
+    cut = train(tiny_train_config(tiny_data, tmp_path / "cut", steps=6, max_train_seconds=1e-9))
+    assert cut["stopped_by_time"] and cut["step"] == 1
+    assert load_checkpoint(tmp_path / "cut" / "last.safetensors")["step"] == 1
+    short = train(tiny_train_config(tiny_data, tmp_path / "short", steps=1, schedule_steps=6))
+    assert not short["stopped_by_time"]
+    a = load_checkpoint(tmp_path / "cut" / "last.safetensors")["model"]
+    b = load_checkpoint(tmp_path / "short" / "last.safetensors")["model"]
+    for k in a:
+        torch.testing.assert_close(a[k], b[k])
+    # resumed, a run past its limit trains no further; a larger limit lets it go on to its steps
+    again = train(tiny_train_config(tiny_data, tmp_path / "cut", steps=6, max_train_seconds=1e-9, resume=True))
+    assert again["stopped_by_time"] and again["step"] == 1
+    done = train(tiny_train_config(tiny_data, tmp_path / "cut", steps=6, max_train_seconds=1e6, resume=True))
+    assert not done["stopped_by_time"] and done["step"] == 6
+    for bad in (0, -1.0, "30", True):
+        with pytest.raises(ValueError, match=rf"max_train_seconds must be a positive number .*got {bad!r}"):
+            tiny_train_config(tiny_data, tmp_path, max_train_seconds=bad)
+
+
 def test_seeded_runs_repeat_and_checkpoint_round_trip(tiny_data, tmp_path):
     train(tiny_train_config(tiny_data, tmp_path / "a", steps=3))
     train(tiny_train_config(tiny_data, tmp_path / "b", steps=3))
