@@ -33,6 +33,7 @@ from fewt_policy import PRESETS as ALL_PRESETS
 from fewt_policy import RECIPES, make_config
 from fewt_policy.evaluate import EvalConfig, evaluate
 from fewt_policy.presets import make_training, split_overrides
+from fewt_policy.stats import mcnemar_exact
 from fewt_policy.train import TrainConfig, load_checkpoint, train
 from sim_tasks.constants import CAMERAS
 from sim_tasks.seeds import DEV, demo_seeds
@@ -244,8 +245,25 @@ def load_results(folder: Path) -> list[dict]:
     return [json.loads(p.read_text()) for p in sorted(Path(folder).glob("*_seed*_dev*.json"))]
 
 
+def _against_baseline(row: dict, rows: list[dict]) -> str:
+    """``row``'s rollouts paired with the baseline's of the same preset and run on the same development
+    seeds: ``"<lever only> vs <baseline only>, McNemar p"``; ``"-"`` for the baseline, or without one."""
+    base = next((r for r in rows if r["lever"] == "baseline" and (r["preset"], r["seed"]) == (row["preset"],
+                                                                                              row["seed"])), None)
+    if base is None or row is base:
+        return "-"
+    mine = {r["seed"]: r["success"] for r in row["dev"]["rollouts"]}
+    theirs = {r["seed"]: r["success"] for r in base["dev"]["rollouts"]}
+    seeds = sorted(mine.keys() & theirs.keys())
+    if not seeds:
+        return "-"
+    p, lever_only, base_only = mcnemar_exact([mine[s] for s in seeds], [theirs[s] for s in seeds])
+    return f"{lever_only} vs {base_only}, p = {p:.2f}"
+
+
 def report(rows: list[dict]) -> str:
-    """The lever table: every finished lever with its development successes and 95% interval."""
+    """The lever table: every finished lever with its development successes and 95% interval, and
+    paired with the baseline on the same development seeds (exact McNemar)."""
     if not rows:
         return "No lever has finished yet."
     out = []
@@ -257,13 +275,15 @@ def report(rows: list[dict]) -> str:
         extra = ", ".join(f"{k}={v}" for k, v in d["overrides"].items()) or "-"
         out.append([f"`{r['lever']}`", r["preset"], str(r["seed"]), str(d["demos"]), "+".join(d["cameras"]),
                     str(r["step"]), extra,
-                    f"{dev['successes']}/{dev['episodes']} ({100 * lo:.0f}-{100 * hi:.0f})", stages,
+                    f"{dev['successes']}/{dev['episodes']} ({100 * lo:.0f}-{100 * hi:.0f})",
+                    _against_baseline(r, rows), stages,
                     f"{(r['train_seconds'] or 0) / 60:.0f}",
                     f"{r['step_seconds_median']:.2f}" if r.get("step_seconds_median") else "-",
                     f"{r['cpu']}, {'bf16' if r['bf16'] else 'fp32'}"])
     names = rows[0]["dev"]["stage_names"]
     header = ["lever", "preset", "run", "demos", "cameras", "steps", "overrides",
-              "inserted, dev seeds (95% Wilson)", "stages % (" + " / ".join(names) + ")", "train min",
+              "inserted, dev seeds (95% Wilson)", "inserted only here vs only by baseline",
+              "stages % (" + " / ".join(names) + ")", "train min",
               "s / step", "CPU, precision"]
     return table(header, out)
 

@@ -50,3 +50,24 @@ def test_a_changed_lever_is_a_new_result_and_bad_levers_are_refused(tmp_path):
     assert set(insertion.LEVERS) >= {"baseline", "top_zoom", "demos_200", "steps_36k", "wrists", "shift_2", "crop_90"}
     with pytest.raises(ValueError, match="image_crop"):
         Lever(overrides={"image_crop": (121, 144)})  # larger than the recipe's 120x160
+
+
+def test_the_report_pairs_each_lever_with_the_baseline_on_the_same_seeds():
+    from scipy.stats import binomtest
+
+    def row(lever, outcomes, seed=1):
+        rollouts = [{"seed": DEV.start + i, "max_stage": 4 * ok, "success": ok} for i, ok in enumerate(outcomes)]
+        return {"lever": lever, "preset": "act", "seed": seed, "step": 10, "train_seconds": 60.0, "cpu": "AVX2 only",
+                "bf16": False, "definition": Lever().definition(),
+                "dev": {"episodes": len(outcomes), "successes": sum(outcomes), "success_ci95": (0.1, 0.9),
+                        "stage_names": ["grasp", "insert"], "stage_success_rates": {"grasp": 0.5, "insert": 0.5},
+                        "rollouts": rollouts}}
+
+    base = [True] * 3 + [False] * 9
+    lever = [False] * 3 + [True] * 8 + [False]  # inserts 8 the baseline missed, misses its 3
+    text = insertion.report([row("baseline", base), row("demos_200", lever), row("wrists", lever, seed=2)])
+    p = binomtest(8, 11, 0.5).pvalue
+    assert f"| 8 vs 3, p = {p:.2f} |" in text
+    baseline_line, = [line for line in text.splitlines() if line.startswith("| `baseline`")]
+    wrists_line, = [line for line in text.splitlines() if line.startswith("| `wrists`")]
+    assert "| - |" in baseline_line and "| - |" in wrists_line  # no baseline of run 2 to pair with
