@@ -129,6 +129,9 @@ LEVERS: dict[str, Lever] = {
     "wrists": Lever(cameras=("top", "left_wrist", "right_wrist"),
                     note="top and both wrist cameras, 120x160 each"),
     "steps_36k": Lever(steps=36_000, note="3x the training steps"),
+    # Combinations come after the single levers they build on: demos_200 was the first to move Insertion
+    # (docs/results.md), and the public ACT rerun that inserts 64% trained 200 scripted demos for longer.
+    "demos_200_steps_36k": Lever(demos=200, steps=36_000, note="demos_200 trained 3x as long"),
 }
 
 
