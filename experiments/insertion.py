@@ -261,7 +261,7 @@ def _against_baseline(row: dict, rows: list[dict]) -> str:
     if not seeds:
         return "-"
     p, lever_only, base_only = mcnemar_exact([mine[s] for s in seeds], [theirs[s] for s in seeds])
-    return f"{lever_only} vs {base_only}, p = {p:.2f}"
+    return f"{lever_only} vs {base_only}, p = {p:.2g}"
 
 
 def report(rows: list[dict]) -> str:

@@ -67,7 +67,7 @@ def test_the_report_pairs_each_lever_with_the_baseline_on_the_same_seeds():
     lever = [False] * 3 + [True] * 8 + [False]  # inserts 8 the baseline missed, misses its 3
     text = insertion.report([row("baseline", base), row("demos_200", lever), row("wrists", lever, seed=2)])
     p = binomtest(8, 11, 0.5).pvalue
-    assert f"| 8 vs 3, p = {p:.2f} |" in text
+    assert f"| 8 vs 3, p = {p:.2g} |" in text
     baseline_line, = [line for line in text.splitlines() if line.startswith("| `baseline`")]
     wrists_line, = [line for line in text.splitlines() if line.startswith("| `wrists`")]
     assert "| - |" in baseline_line and "| - |" in wrists_line  # no baseline of run 2 to pair with
