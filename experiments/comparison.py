@@ -5,7 +5,8 @@
 
 The same protocol runs on another task and with one of :mod:`experiments.insertion`'s levers
 applied to the recipe (``--task insertion --lever wrists``: Table III's Insertion rows with the lever
-that inserts); that is its own study, whose results are committed but not written into the pages.
+that inserts); that is its own study, with its own block in docs/results.md (``comparison-report-<study>``,
+rebuilt with each committed result, headline first) and nothing in README.md.
 
 Protocol (the seed ranges are ``sim_tasks.seeds``):
 
@@ -43,7 +44,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fewt_io.atomic import atomic_write
+from fewt_io.atomic import atomic_write, atomic_write_text
 from fewt_policy import PRESETS as ALL_PRESETS
 from fewt_policy import RECIPES, make_config
 from fewt_policy.checkpoint import peek_checkpoint
@@ -218,16 +219,30 @@ def write_cam(cfg: ComparisonConfig, preset: str, seed: int) -> Path | None:
                                                         meta=json.dumps(meta)), suffix=".npz")
 
 
+def published(folder: Path) -> bool:
+    """Whether ``folder`` is the published study's (the recipe's TransferCube comparison), whose
+    headline README.md carries; every other study folder has its own block in docs/results.md only."""
+    default = ComparisonConfig()
+    return Path(folder).resolve() == (ROOT / default.results / default.study()).resolve()
+
+
+def planned_seeds(folder: Path) -> int | None:
+    """The training seeds per preset a study planned, for its headline: the published study's are the
+    defaults'. A report reads the JSON files alone, which do not name another study's plan (None)."""
+    return len(ComparisonConfig().seeds) if published(folder) else None
+
+
 def _commit(cfg: ComparisonConfig, paths: list[Path], message: str) -> None:
-    """``--commit``: commit a study's new files; the published study's with the doc blocks rebuilt from them."""
-    study = cfg.study()
-    if (ROOT / ComparisonConfig().results / study).resolve() == (Path(cfg.results) / study).resolve():
-        # The published study: its blocks in README.md and docs/results.md are rebuilt from the JSON
-        # files and committed with them (tests/experiments/test_published_numbers.py holds them equal).
-        write_report(Path(cfg.results) / study, len(ComparisonConfig().seeds))
-        docs = ROOT / "docs"
-        paths = [*paths, ROOT / "README.md", docs / "results.md", docs / "figures" / f"comparison_{study}.png",
+    """``--commit``: commit a study's new files, with its doc blocks rebuilt from them where the study
+    writes into the repository's docs (tests/experiments/test_published_numbers.py holds them equal)."""
+    folder = Path(cfg.results) / cfg.study()
+    if folder.resolve().parent == (ROOT / ComparisonConfig().results).resolve():
+        write_report(folder, planned_seeds(folder))
+        docs, study = ROOT / "docs", cfg.study()
+        paths = [*paths, docs / "results.md", docs / "figures" / f"comparison_{study}.png",
                  docs / "figures" / f"comparison_{study}_layercam.png"]
+        if published(folder):
+            paths.append(ROOT / "README.md")
     commit_result(paths, message, Path(cfg.runs) / ".commit.lock")
 
 
@@ -327,8 +342,14 @@ def load_cams(results: Path) -> list[dict]:
     return cams
 
 
-def doc_blocks(folder: Path, planned_seeds: int) -> list[tuple[Path, str, str]]:
-    """What the study writes into the docs, from its JSON files alone: ``(file, block name, content)``."""
+def block_name(folder: Path) -> str:
+    """The name of a study's report block in docs/results.md: the published study's is ``comparison-report``."""
+    return "comparison-report" if published(folder) else f"comparison-report-{Path(folder).name}"
+
+
+def doc_blocks(folder: Path, planned_seeds: int | None) -> list[tuple[Path, str, str]]:
+    """What the study writes into the docs, from its JSON files alone: ``(file, block name, content)``.
+    The published study's headline goes to README.md; another study's leads its own block."""
     rows = load_results(folder)
     text = report(rows)
     if rows:
@@ -337,13 +358,17 @@ def doc_blocks(folder: Path, planned_seeds: int) -> list[tuple[Path, str, str]]:
     if cam_files(folder):
         text += (f"\n\n![LayerCAM of each finished run's final weights, one row per training seed]"
                  f"(figures/comparison_{folder.name}_layercam.png)")
-    return [(ROOT / "docs" / "results.md", "comparison-report", text),
-            (ROOT / "README.md", "comparison-headline", headline(rows, planned_seeds))]
+    results = ROOT / "docs" / "results.md"
+    if published(folder):
+        return [(results, "comparison-report", text), (ROOT / "README.md", "comparison-headline",
+                                                        headline(rows, planned_seeds))]
+    return [(results, block_name(folder), f"{headline(rows, planned_seeds)}\n\n{text}")]
 
 
-def write_report(folder: Path, planned_seeds: int) -> str:
-    """Rebuild the study's blocks in docs/results.md and README.md, and its figure, from the JSON files."""
-
+def write_report(folder: Path, planned_seeds: int | None) -> str:
+    """Rebuild the study's blocks in the docs, and its figures, from the JSON files. A study with no
+    block in docs/results.md yet gets one, in a section of its own at the page's end."""
+    folder = Path(folder)
     rows = load_results(folder)
     if rows:
         plot_curves(rows, ROOT / "docs" / "figures" / f"comparison_{folder.name}.png")
@@ -352,6 +377,10 @@ def write_report(folder: Path, planned_seeds: int) -> str:
         plot_cams(cams, rows, ROOT / "docs" / "figures" / f"comparison_{folder.name}_layercam.png")
     blocks = doc_blocks(folder, planned_seeds)
     for path, block, content in blocks:
+        if f"<!-- {block} -->" not in path.read_text():
+            logger.info("%s has no %s block: adding one at its end", path.name, block)
+            atomic_write_text(path, path.read_text().rstrip("\n")
+                              + f"\n\n### Comparison study `{folder.name}`\n\n<!-- {block} -->\n<!-- /{block} -->\n")
         write_block(path, block, content)
     return blocks[0][2]
 
@@ -377,7 +406,7 @@ def main(argv: list[str] | None = None) -> None:
                    help="apply one of experiments.insertion's levers to the recipe")
     run_study_command(ap.parse_args(argv), ComparisonConfig, run, Path(defaults.results) / defaults.study(),
                       lambda folder: report(load_results(folder)),
-                      lambda folder: write_report(folder, len(defaults.seeds)))
+                      lambda folder: write_report(folder, planned_seeds(folder)))
 
 
 if __name__ == "__main__":

@@ -18,13 +18,14 @@ from fewt_policy import stats
 from fewt_policy.analysis.plots import plot_success_vs_step
 
 from .common import table
+from .paper import PAPER, PAPER_STAGES, paper_stages
 
 BASELINE = "act"
 PRESET_ORDER = ("act", "fe_ema_act", "fewt")  # the figure's columns
 THRESHOLD = 0.8  # the "time to 80%" of the development curve
 
-__all__ = ["curve_summary", "effects", "headline", "main_table", "plot_cams", "replace_block", "report",
-           "time_to_threshold", "write_block"]
+__all__ = ["curve_summary", "effects", "headline", "main_table", "paper_table", "plot_cams", "replace_block",
+           "report", "stage_counts", "time_to_threshold", "write_block"]
 
 
 def _pct(k: int, n: int) -> str:
@@ -60,6 +61,32 @@ def main_table(rows: list[dict]) -> str:
         out.append([preset, str(len(runs)), f"{k}/{n}", _pct(k, n), per_seed, f"{minutes:.0f}", _precision(runs)])
     return table(["preset", "training seeds", "test successes", "pooled (Wilson 95%)", "per seed (seeds in order)",
                    "median train min", "CPU, precision"], out)
+
+
+def stage_counts(run: dict) -> dict[str, int]:
+    """How many of a run's test rollouts reached each of its task's stages (``max_stage`` counts from 1)."""
+    names = run["test"]["stage_names"]
+    return {name: sum(ro["max_stage"] >= j + 1 for ro in run["test"]["rollouts"]) for j, name in enumerate(names)}
+
+
+def paper_table(rows: list[dict]) -> str:
+    """The paper's Table III stages for the study's task: per preset, the test rollouts pooled over
+    training seeds, in % with the Wilson interval, and the paper's % (50 rollouts of one run) after a slash."""
+    tasks = {r["task"] for r in rows}
+    if len(tasks) != 1:
+        raise ValueError(f"a study's rows hold one task; these hold {sorted(tasks)}")
+    task = tasks.pop()
+    if task not in PAPER_STAGES:
+        return f"(the paper's Table III has no {task})"
+    out = []
+    for preset, runs in _by_preset(rows).items():
+        if preset not in PAPER:
+            continue
+        counts = [stage_counts(r) for r in runs]
+        n = sum(r["test"]["episodes"] for r in runs)
+        out.append([preset, str(len(runs)), *(f"{_pct(sum(c[stage] for c in counts), n)} / {paper}"
+                                               for stage, paper in paper_stages(preset, task).items())])
+    return table(["preset", "training seeds", *(f"{stage}: ours / paper" for stage in PAPER_STAGES[task])], out)
 
 
 def effects(rows: list[dict], baseline: str = BASELINE) -> tuple[str, list[dict]]:
@@ -219,6 +246,8 @@ def report(rows: list[dict]) -> str:
     if not rows:
         return "(no finished runs)"
     parts = ["#### Test seeds: success per preset", main_table(rows), "",
+             "#### Beside the paper's Table III (test seeds pooled; the paper's %: one run, 50 rollouts)",
+             paper_table(rows), "",
              "#### Effects against ACT (paired by training seed and rollout seed)", effects(rows)[0], "",
              f"#### Time to {100 * THRESHOLD:.0f}% on development seeds", threshold_table(rows), "",
              "#### The same demonstrations for every preset of a seed (digests kept with each run)",
@@ -226,8 +255,9 @@ def report(rows: list[dict]) -> str:
     return "\n".join(parts)
 
 
-def headline(rows: list[dict], planned_seeds: int) -> str:
-    """The README's sentence: pooled test successes per preset with intervals, the effects, the CPU."""
+def headline(rows: list[dict], planned_seeds: int | None) -> str:
+    """The README's sentence: pooled test successes per preset with intervals, the effects, the CPU.
+    ``planned_seeds``: the training seeds planned per preset, where the caller knows them."""
     if not rows:
         return "no run has finished yet."
     groups = _by_preset(rows)
@@ -238,7 +268,8 @@ def headline(rows: list[dict], planned_seeds: int) -> str:
         parts.append(f"`{preset}` {k}/{n}, {_pct(k, n)}")
     minutes = statistics.median(r["train_seconds"] / 60 for r in rows if r.get("train_seconds"))
     done = ", ".join(f"{preset} {len(runs)}" for preset, runs in groups.items())
-    text = (f"Training runs finished, of {planned_seeds} per preset: {done}. Pooled over them, on the "
+    planned = f", of {planned_seeds} per preset" if planned_seeds else " per preset"
+    text = (f"Training runs finished{planned}: {done}. Pooled over them, on the "
             f"test seeds: {'; '.join(parts)} (Wilson 95%). Trained on {_precision(rows)}, median "
             f"{minutes:.0f} minutes per run.")
     found = effects(rows)[1]

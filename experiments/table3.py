@@ -82,6 +82,7 @@ from sim_tasks.recording import RecordConfig, record
 from sim_tasks.seeds import DEV
 
 from .common import ROOT, commit_result, git_commit, recipe_inference, table, write_json
+from .paper import PAPER_STAGES, paper_stages
 
 logger = logging.getLogger("table3")
 
@@ -112,16 +113,6 @@ SHARD_PARENT = "TABLE3_RUNNER_PID"  # set for each --jobs shard: the runner it d
 # recipe's resolution too. Its last stage needs the peg within the socket's 8 mm clearance, under
 # a pixel (about 1 cm) here; the resolution check on TransferCube is what tests resolution.
 TASK_IMAGE_SIZE = {"transfer_cube": None, "insertion": None}  # None: the cpu recipe's image_size
-# The paper's Table III (%): three stages per task, in these of our stage names.
-PAPER_STAGES = {"transfer_cube": ("touched", "lifted", "transferred"), "insertion": ("grasp", "contact", "insert")}
-PAPER = {
-    "act": (97, 90, 86, 93, 90, 32),
-    "ema_act": (98, 96, 96, 92, 90, 40),
-    "fe_ema_act": (100, 100, 100, 94, 94, 58),
-    "ts_dwt_act": (100, 98, 98, 96, 92, 42),
-    "ema_ts_dwt_act": (98, 96, 96, 92, 90, 36),
-    "fewt": (100, 98, 98, 96, 94, 62),
-}
 RESULT_NAME = re.compile(r"(?P<task>[a-z_]+)_(?P<h>\d+)x(?P<w>\d+)_(?P<preset>[a-z_]+)_seed(?P<seed>\d+)\.json")
 
 
@@ -370,9 +361,8 @@ def _stages_vs_paper(sel: list[dict], preset: str, task: str) -> list[str]:
     """``task``'s three Table III stages of the cells ``sel`` pooled: % with a 95% Wilson interval (``-``
     where ``sel`` is empty), then the paper's % for ``preset`` after a slash."""
     n = sum(r["episodes"] for r in sel)
-    first = 3 * TASKS.index(task)
-    return [f"{_pct(sum(r['stage_counts'][stage] for r in sel), n) if n else '-'} / {PAPER[preset][first + j]}"
-            for j, stage in enumerate(PAPER_STAGES[task])]
+    return [f"{_pct(sum(r['stage_counts'][stage] for r in sel), n) if n else '-'} / {paper}"
+            for stage, paper in paper_stages(preset, task).items()]
 
 
 def resolution_table(rows: list[dict], image_sizes: dict[str, tuple[int, int]]) -> str:

@@ -13,6 +13,7 @@ from experiments.comparison_report import (
     effects,
     headline,
     main_table,
+    paper_table,
     plot_cams,
     replace_block,
     report,
@@ -96,12 +97,19 @@ def test_config_refuses_bad_values(tmp_path):
         _cfg(tmp_path, lever=LEVERS["wrists"], demos=3)
 
 
-def _row(preset, seed, successes, dev=(0.5, 0.9)):
-    rollouts = [{"seed": TEST.start + i, "max_stage": 4 if ok else 1, "success": ok} for i, ok in enumerate(successes)]
+STAGES = {"transfer_cube": ["touched", "lifted", "transfer attempted", "transferred"],
+          "insertion": ["grasp", "lifted", "contact", "insert"]}
+
+
+def _row(preset, seed, successes, dev=(0.5, 0.9), task="transfer_cube", stages=None):
+    """A result with ``successes`` (bools) as its test rollouts; a failure reached ``stages[i]`` (default 1)."""
+    rollouts = [{"seed": TEST.start + i, "max_stage": 4 if ok else (stages[i] if stages else 1), "success": ok}
+                for i, ok in enumerate(successes)]
     curve = [{"step": 3000 * (i + 1), "train_seconds": 600.0 * (i + 1), "episodes": 10, "successes": round(10 * v)}
              for i, v in enumerate(dev)]
-    return {"preset": preset, "seed": seed, "test": {"episodes": len(successes), "successes": sum(successes),
-                                                      "rollouts": rollouts},
+    return {"preset": preset, "seed": seed, "task": task,
+            "test": {"episodes": len(successes), "successes": sum(successes), "rollouts": rollouts,
+                     "stage_names": STAGES[task]},
             "dev_curve": curve, "train_seconds": 2400.0, "cpu": "AVX2 only", "bf16": False}
 
 
@@ -126,6 +134,51 @@ def test_report_recomputes_from_the_rollouts():
     assert line.startswith("Training runs finished, of 5 per preset: act 2, fewt 2.") and "`fewt` 15/20, 75%" in line
     assert "fewt − act: +20 points" in line and "AVX2 only, fp32" in line
     assert headline([], 5) == "no run has finished yet."
+    assert headline(rows, None).startswith("Training runs finished per preset: act 2, fewt 2.")
+
+
+def test_the_paper_table_pools_each_stage_over_seeds_beside_the_papers_percent():
+    from experiments.paper import PAPER
+
+    # Insertion, two act seeds of 4 rollouts: seed 1 inserts once, its failures stop at grasp, lifted
+    # and contact; seed 2 inserts twice and its failures stop at contact. Grasp is 8/8, contact 6/8, insert 3/8.
+    rows = [_row("act", 1, [True, False, False, False], task="insertion", stages=[4, 1, 2, 3]),
+            _row("act", 2, [True, True, False, False], task="insertion", stages=[4, 4, 3, 3])]
+    lines = paper_table(rows).splitlines()
+    assert lines[0] == ("| preset | training seeds | grasp: ours / paper | contact: ours / paper | "
+                        "insert: ours / paper |")
+    grasp, contact, insert = PAPER["act"][3:]  # Table III's Insertion columns for the ACT baseline
+    assert lines[2] == (f"| act | 2 | 100% (68-100) / {grasp} | 75% (41-93) / {contact} | "
+                        f"38% (14-69) / {insert} |")
+    assert paper_table([{**rows[0], "task": "other"}]) == "(the paper's Table III has no other)"
+    with pytest.raises(ValueError, match="one task"):
+        paper_table([rows[0], _row("act", 3, [True])])
+
+
+def test_a_study_other_than_the_published_one_writes_its_own_block_only(tmp_path, monkeypatch):
+    results = tmp_path / "docs" / "results.md"
+    results.parent.mkdir()
+    readme = "<!-- comparison-headline -->\nheadline\n<!-- /comparison-headline -->\n"
+    results.write_text("# Results\n\n<!-- comparison-report -->\npublished\n<!-- /comparison-report -->\n")
+    (tmp_path / "README.md").write_text(readme)
+    monkeypatch.setattr(comparison, "ROOT", tmp_path)
+    folder = tmp_path / comparison.ComparisonConfig().results / "insertion-study"
+    folder.mkdir(parents=True)
+    row = {**_row("act", 1, [True, False], task="insertion"), "study": "insertion-study", "train_seconds": 60.0}
+    (folder / "act_seed1.json").write_text(json.dumps(row))
+    assert not comparison.published(folder)
+    comparison.write_report(folder, comparison.planned_seeds(folder))
+    page = results.read_text()
+    # the published study's block and README are untouched; the new study's block is added, headline first
+    assert "<!-- comparison-report -->\npublished\n<!-- /comparison-report -->" in page
+    assert (tmp_path / "README.md").read_text() == readme
+    block = page.split("<!-- comparison-report-insertion-study -->\n")[1].split("<!-- /comparison-report-insertion")[0]
+    assert "### Comparison study `insertion-study`" in page
+    assert block.startswith("Training runs finished per preset: act 1.") and "| act | 1 | 1/2 |" in block
+    assert (tmp_path / "docs" / "figures" / "comparison_insertion-study.png").exists()
+    # a rerun rebuilds the block in place
+    comparison.write_report(folder, None)
+    assert results.read_text() == page
 
 
 def test_the_layercam_figure_has_a_row_per_seed_and_marks_a_missing_map(tmp_path):

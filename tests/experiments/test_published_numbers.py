@@ -11,10 +11,16 @@ def _block(text: str, name: str) -> str:
 
 def test_pages_hold_what_the_committed_results_give():
     cfg = comparison.ComparisonConfig()
-    folder = comparison.ROOT / cfg.results / cfg.study()
-    for path, block, content in comparison.doc_blocks(folder, len(cfg.seeds)):
-        assert _block(path.read_text(), block) == content.strip(), (
-            f"{path.name}'s {block} block is stale: run `python -m experiments.comparison report --write`")
+    studies = sorted(p for p in (comparison.ROOT / cfg.results).iterdir() if p.is_dir())
+    assert comparison.ROOT / cfg.results / cfg.study() in studies
+    for folder in studies:  # the published study and every other one (Insertion's Table III rows)
+        for path, block, content in comparison.doc_blocks(folder, comparison.planned_seeds(folder)):
+            assert f"<!-- {block} -->" in path.read_text(), (
+                f"{path.name} has no {block} block: run `python -m experiments.comparison report --results {folder} "
+                "--write`")
+            assert _block(path.read_text(), block) == content.strip(), (
+                f"{path.name}'s {block} block is stale: run `python -m experiments.comparison report "
+                f"--results {folder} --write`")
 
 
 def test_the_insertion_lever_table_is_what_its_results_give():
