@@ -56,7 +56,6 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from math import comb
 from pathlib import Path
 
 import numpy as np
@@ -77,6 +76,7 @@ from fewt_policy.checkpoint import CheckpointError, peek_checkpoint
 from fewt_policy.dataset import EpisodeDataset, list_episodes, split_episodes
 from fewt_policy.evaluate import EvalConfig, evaluate, wilson_interval
 from fewt_policy.presets import PRIMARY, TABLE_III
+from fewt_policy.stats import mcnemar_exact
 from fewt_policy.train import TrainConfig, load_checkpoint, load_policy, train
 from sim_tasks.recording import RecordConfig, record
 from sim_tasks.seeds import DEV
@@ -442,16 +442,6 @@ def per_cell_table(rows: list[dict]) -> str:
                   "successes", "success % (95% CI)", "per-stage counts"], out)
 
 
-def mcnemar_exact(only_a: int, only_b: int) -> float:
-    """Two-sided exact McNemar p-value: of the rollouts where two rows differ, the chance under "neither
-    is better" (each such rollout a fair coin) of a split at least as uneven as ``only_a`` : ``only_b``."""
-
-    n = only_a + only_b
-    if n == 0:
-        return 1.0
-    return min(1.0, 2 * sum(comb(n, i) for i in range(min(only_a, only_b) + 1)) / 2**n)
-
-
 def paired_table(rows: list[dict]) -> str:
     """Rows trained with the same seed on the same task and resolution, compared rollout by rollout on
     their shared rollout seeds (``episode_stages``): final-stage successes of each alone, of both, and
@@ -467,11 +457,10 @@ def paired_table(rows: list[dict]) -> str:
             for b in group[i + 1:]:
                 last = len(a["stage_names"])
                 sa, sb = ([s == last for s in r["episode_stages"]] for r in (a, b))
-                only_a = sum(x and not y for x, y in zip(sa, sb))
-                only_b = sum(y and not x for x, y in zip(sa, sb))
+                p, only_a, only_b = mcnemar_exact(sa, sb)
                 out.append([task, "x".join(map(str, size)), str(seed), f"`{a['preset']}` vs `{b['preset']}`",
                             str(len(sa)), str(sum(x and y for x, y in zip(sa, sb))), str(only_a), str(only_b),
-                            f"{mcnemar_exact(only_a, only_b):.3g}"])
+                            f"{p:.3g}"])
     if not out:
         return ""
     return table(["task", "image", "seed", "A vs B", "rollouts", "both succeed", "A only", "B only",

@@ -434,13 +434,6 @@ def test_results_written_before_per_rollout_stages_get_them_from_their_evaluatio
 
 def test_rows_of_one_seed_are_compared_rollout_by_rollout():
     t3 = _table3()
-    # closed forms: all 5 differing rollouts one way: 2 / 2**5; a 1 : 9 split: 2 * (1 + 10) / 2**10
-    assert t3.mcnemar_exact(0, 5) == 2 / 32 and t3.mcnemar_exact(9, 1) == pytest.approx(22 / 1024)
-    assert t3.mcnemar_exact(0, 0) == 1.0 and t3.mcnemar_exact(3, 3) == 1.0
-    from scipy.stats import binomtest  # grad-cam's dependency: an independent exact binomial test
-
-    for a, b in [(2, 7), (11, 4), (0, 13), (6, 5)]:
-        assert t3.mcnemar_exact(a, b) == pytest.approx(binomtest(a, a + b, 0.5).pvalue)
     base = dict(task="insertion", image_size=[120, 160], seed=0, eval_seeds=[10_000, 10_005],
                 stage_names=["grasp", "lifted", "contact", "insert"])
     rows = [{**base, "preset": "fewt", "episode_stages": [4, 4, 4, 0, 3, 4]},

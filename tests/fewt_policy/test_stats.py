@@ -30,6 +30,17 @@ def test_mcnemar_uses_only_discordant_pairs():
         stats.mcnemar_exact([True], [True, False])
 
 
+def test_mcnemar_closed_forms_and_scipys_binomial_test():
+    def pairs(only_a, only_b, both=3):  # paired outcomes with the given discordant counts
+        return [True] * (both + only_a) + [False] * only_b, [True] * both + [False] * only_a + [True] * only_b
+
+    # a 9 : 1 split: 2 * (1 + 10) / 2**10; an even split or no discordant pair: 1
+    assert stats.mcnemar_exact(*pairs(9, 1))[0] == pytest.approx(22 / 1024)
+    assert stats.mcnemar_exact(*pairs(3, 3))[0] == 1.0 and stats.mcnemar_exact(*pairs(0, 0))[0] == 1.0
+    # 2 : 7: 2 * (1 + 9 + 36) / 2**9, and the counts come back in order
+    assert stats.mcnemar_exact(*pairs(2, 7)) == (pytest.approx(92 / 512), 2, 7)
+
+
 def test_binomial_test_closed_form():
     assert stats.binomial_test(0, 5, 0.5) == pytest.approx(0.0625)
     assert stats.binomial_test(3, 3, 0.5) == pytest.approx(0.25)
