@@ -238,9 +238,9 @@ def _commit(cfg: ComparisonConfig, paths: list[Path], message: str) -> None:
     folder = Path(cfg.results) / cfg.study()
     if folder.resolve().parent == (ROOT / ComparisonConfig().results).resolve():
         write_report(folder, planned_seeds(folder))
-        docs, study = ROOT / "docs", cfg.study()
-        paths = [*paths, docs / "results.md", docs / "figures" / f"comparison_{study}.png",
-                 docs / "figures" / f"comparison_{study}_layercam.png"]
+        docs = ROOT / "docs"
+        paths = [*paths, docs / "results.md", docs / "figures" / f"comparison_{folder.name}.png",
+                 docs / "figures" / f"comparison_{folder.name}_layercam.png"]
         if published(folder):
             paths.append(ROOT / "README.md")
     commit_result(paths, message, Path(cfg.runs) / ".commit.lock")
