@@ -6,6 +6,7 @@ anyone (``python -m experiments.comparison report``).
 
 from __future__ import annotations
 
+import json
 import math
 import statistics
 from collections import defaultdict
@@ -16,6 +17,7 @@ from scipy.stats import t
 from fewt_io.atomic import atomic_write_text
 from fewt_policy import stats
 from fewt_policy.analysis.plots import plot_success_vs_step
+from sim_tasks.catalog import ENVS
 
 from .common import table
 from .paper import PAPER, PAPER_STAGES, paper_stages
@@ -175,14 +177,27 @@ def threshold_table(rows: list[dict], threshold: float = THRESHOLD) -> str:
                    "median over seeds", "CPU, precision"], out)
 
 
-def plot_curves(rows: list[dict], out: str | Path) -> Path:
-
-    groups = _by_preset(rows)
+def curve_title(rows: list[dict]) -> str:
+    """The curve figure's title: the study's task(s) by environment name and its recipe, read from the
+    JSON files (a lever's definition, where the study has one), and the development rollouts per point."""
+    names = {task: env for env, task in ENVS.items()}
+    tasks = ", ".join(names.get(task, task) for task in sorted({r["task"] for r in rows}))
+    levers = {json.dumps(r.get("lever"), sort_keys=True) for r in rows}
+    recipe = "cpu recipe"
+    if levers != {"null"}:
+        parts = [f"{k} {'+'.join(map(str, v)) if isinstance(v, list) else v}"
+                 for k, v in json.loads(sorted(levers)[0] if len(levers) == 1 else "{}").items() if v]
+        recipe += f" ({', '.join(parts)})" if len(levers) == 1 else " (several levers)"
     n_dev = sorted({c["episodes"] for r in rows for c in r["dev_curve"]})
-    return plot_success_vs_step({f"{p} ({len(runs)} seeds)": curve_summary(runs) for p, runs in groups.items()}, out,
-                                threshold=THRESHOLD,
-                                title=f"TransferCube, cpu recipe: mean over seeds, 95% t band "
-                                      f"({'/'.join(map(str, n_dev))} dev rollouts per point)")
+    return f"{tasks}, {recipe}: mean over seeds, 95% t band ({'/'.join(map(str, n_dev))} dev rollouts per point)"
+
+
+def plot_curves(rows: list[dict], out: str | Path) -> Path:
+    """The development curves of every preset, the mean over its training seeds with a t band."""
+    groups = _by_preset(rows)
+    labels = {p: f"{p} ({len(runs)} seed{'s' * (len(runs) != 1)})" for p, runs in groups.items()}
+    return plot_success_vs_step({labels[p]: curve_summary(runs) for p, runs in groups.items()}, out,
+                                threshold=THRESHOLD, title=curve_title(rows))
 
 
 def plot_cams(cams: list[dict], rows: list[dict], out: str | Path) -> Path:

@@ -10,6 +10,7 @@ import pytest
 from experiments import comparison
 from experiments.common import data_digest
 from experiments.comparison_report import (
+    curve_title,
     effects,
     headline,
     main_table,
@@ -111,6 +112,18 @@ def _row(preset, seed, successes, dev=(0.5, 0.9), task="transfer_cube", stages=N
             "test": {"episodes": len(successes), "successes": sum(successes), "rollouts": rollouts,
                      "stage_names": STAGES[task]},
             "dev_curve": curve, "train_seconds": 2400.0, "cpu": "AVX2 only", "bf16": False}
+
+
+def test_curve_title_names_the_study_task_and_its_lever():
+    # the published TransferCube study has no lever; an Insertion study says its task and its lever
+    assert curve_title([_row("act", 1, [True])]).startswith("TransferCube, cpu recipe: ")
+    rows = [{**_row(p, 1, [True], task="insertion"), "lever": {"demos": 200, "cameras": ["top"], "steps": 36000,
+                                                              "overrides": {}}} for p in ("act", "fewt")]
+    title = curve_title(rows)
+    assert title.startswith("Insertion, cpu recipe (cameras top, demos 200, steps 36000): ")
+    assert "TransferCube" not in title and "overrides" not in title and title.endswith("(10 dev rollouts per point)")
+    rows[1]["lever"] = {"demos": 50}
+    assert "(several levers)" in curve_title(rows)
 
 
 def test_report_recomputes_from_the_rollouts():
