@@ -184,10 +184,12 @@ def curve_title(rows: list[dict]) -> str:
     tasks = ", ".join(names.get(task, task) for task in sorted({r["task"] for r in rows}))
     levers = {json.dumps(r.get("lever"), sort_keys=True) for r in rows}
     recipe = "cpu recipe"
-    if levers != {"null"}:
-        parts = [f"{k} {'+'.join(map(str, v)) if isinstance(v, list) else v}"
-                 for k, v in json.loads(sorted(levers)[0] if len(levers) == 1 else "{}").items() if v]
-        recipe += f" ({', '.join(parts)})" if len(levers) == 1 else " (several levers)"
+    if len(levers) > 1:
+        recipe += " (several levers)"
+    elif levers != {"null"}:
+        lever = json.loads(levers.pop())
+        recipe += " (" + ", ".join(f"{k} {'+'.join(map(str, v)) if isinstance(v, list) else v}"
+                                   for k, v in lever.items() if v) + ")"
     n_dev = sorted({c["episodes"] for r in rows for c in r["dev_curve"]})
     return f"{tasks}, {recipe}: mean over seeds, 95% t band ({'/'.join(map(str, n_dev))} dev rollouts per point)"
 
